@@ -1,0 +1,32 @@
+"""Wall treatments.
+
+``dynamic``: the paper's boundary (sec. 4.1): three layers of fixed dummy
+particles whose velocity and acceleration stay zero while their density (and
+so pressure, by the fluid EOS) evolves by the continuity equation "as fluid
+particles do" (the dynamic boundary condition of Crespo et al. 2007, as in
+DualSPHysics). As in DualSPHysics, a dummy's density is not allowed below ρ0,
+so an emptying wall never pulls fluid onto itself with negative pressure.
+"""
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from . import fluid
+
+
+def dynamic_wall_density_rate(cfg, kernel, position, density, pos_cols, vel_cols, vol_pad, idx):
+    """Eq. 6 for wall rows (v_a = 0): dρ̄_a/dt = ρ̄_a Σ_b (m_b/ρ̄_b) (0 - v_b)·∇_a W_ab.  [n_wall]."""
+    nf, dim = cfg.n_fluid, cfg.dim
+    idx_w = idx[nf:]
+    geom = fluid.pair_geometry(kernel, cfg.h, dim, position[nf:], pos_cols, idx_w)
+    dv = fluid.relative_velocity(None, vel_cols, idx_w, dim, wall_rows=True)
+    rate, _ = fluid.continuity_rate(density[nf:], vol_pad[idx_w], geom, dv)
+    return rate
+
+
+def clamp_wall_density(cfg, density, rho0):
+    """Dummy particles keep ρ̄ >= ρ0 (DualSPHysics' guard against boundary absorption)."""
+    nf = cfg.n_fluid
+    if cfg.n_wall == 0 or cfg.physics.walls is None:
+        return density
+    return jnp.concatenate([density[:nf], jnp.maximum(density[nf:], rho0)])

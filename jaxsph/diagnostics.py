@@ -1,0 +1,44 @@
+"""Conservation sums, energies and decoding of the error bits carried in the state."""
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+
+from .state import ERROR_NAMES
+
+
+def total_mass(state, rows=slice(None)):
+    return jnp.sum(state.mass[rows])
+
+
+def linear_momentum(state, rows=slice(None)):
+    """Σ m v over ``rows`` [d]."""
+    return jnp.sum(state.mass[rows, None] * state.velocity[rows], axis=0)
+
+
+def kinetic_energy(state, rows=slice(None)):
+    """½ Σ m |v|² over ``rows``."""
+    return 0.5 * jnp.sum(state.mass[rows] * jnp.sum(state.velocity[rows] ** 2, axis=1))
+
+
+def phase_of(cfg, particle: int) -> tuple:
+    """(phase name, index within the phase) of a global SPH index."""
+    for name, (a, b) in cfg.phases.items():
+        if a <= particle < b:
+            return name, particle - a
+    return "unknown", particle
+
+
+def describe_error(cfg, state) -> str:
+    """Human-readable message for the error bits of ``state`` (host side)."""
+    code = int(state.error)
+    names = [name for bit, name in ERROR_NAMES.items() if code & bit]
+    p = int(state.error_particle)
+    ph, local = phase_of(cfg, p)
+    pos = np.asarray(state.position[p])
+    vel = np.asarray(state.velocity[p])
+    rho = float(state.density[p])
+    return (f"{cfg.name}: {', '.join(names) or 'error ' + str(code)} first at step {int(state.error_step)} "
+            f"(t = {float(state.time):.6g} s at detection), particle {p} ({ph} #{local}): "
+            f"position = {pos.tolist()}, velocity = {vel.tolist()}, density = {rho:.6g}; "
+            f"box = {list(cfg.box)}")

@@ -1,0 +1,86 @@
+"""Fluid SPH terms: continuity (eq. 6) and momentum (eq. 7) in locally averaged form.
+
+Every term is written for the locally averaged density ρ̄ = ε ρ_f (eq. 4):
+pressure comes from the EOS at the actual density ρ = ρ̄/ε, the pair sums
+use m_b/ρ̄_b and P/ρ̄². Until DEM particles couple in, ε = 1 and the same code
+is plain WCSPH.
+
+Layout: rows ``a`` (a static slice of particles), a Dense neighbour index
+``idx [R, K]`` padded with N, and every per-particle field gathered into its
+own ``[R, K]`` array from a copy padded with one far-away ghost (so padded
+slots give r ≫ 2h and W = ∇W = 0 without a mask).
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+
+GHOST_DISTANCE = 1.0e6  # [m] position of the padding ghost; any value ≫ the box works
+
+
+def pad(field, value=0.0):
+    """Append one ghost row to a per-particle field [N, ...] -> [N+1, ...]."""
+    ghost = jnp.full((1,) + field.shape[1:], value, field.dtype)
+    return jnp.concatenate([field, ghost], axis=0)
+
+
+class PairGeometry(NamedTuple):
+    """Per-pair geometry of rows a with neighbours b, each [R, K]."""
+
+    dx: tuple  # x_a - x_b per dimension
+    r2: jnp.ndarray  # |x_ab|²
+    grad: jnp.ndarray  # F = (1/r) dW/dr  so that ∇_a W_ab = x_ab F
+
+
+def pair_geometry(kernel, h, dim, pos_rows, pos_pad_cols, idx) -> PairGeometry:
+    dx = tuple(pos_rows[:, d:d + 1] - pos_pad_cols[d][idx] for d in range(dim))
+    r2 = sum(c * c for c in dx)
+    return PairGeometry(dx, r2, kernel.grad_factor(r2, h, dim))
+
+
+def relative_velocity(vel_rows, vel_pad_cols, idx, dim, wall_rows=False):
+    """v_a - v_b per dimension; rows with v_a = 0 (walls) skip the row term."""
+    if wall_rows:
+        return tuple(-vel_pad_cols[d][idx] for d in range(dim))
+    return tuple(vel_rows[:, d:d + 1] - vel_pad_cols[d][idx] for d in range(dim))
+
+
+def continuity_rate(rho_bar_a, vol_b, geom: PairGeometry, dv):
+    """Eq. 6: dρ̄_a/dt = ρ̄_a Σ_b (m_b/ρ̄_b) v_ab · ∇_a W_ab.   vol_b = m_b/ρ̄_b [R, K]."""
+    v_dot_x = sum(a * b for a, b in zip(dv, geom.dx))
+    return rho_bar_a * jnp.sum(vol_b * v_dot_x * geom.grad, axis=1), v_dot_x
+
+
+def density_diffusion_rate(rho_bar_a, rho_bar_b, vol_b, geom: PairGeometry, h, c0, delta):
+    """Molteni & Colagrossi (2009) δ-term added to eq. 6:
+    D_a = δ h c0 Σ_b ψ_ab·∇_a W_ab V_b,  ψ_ab = 2 (ρ̄_b - ρ̄_a) x_ba/|x_ab|²  (η² = 0.01 h²)."""
+    eta2 = 0.01 * h * h
+    psi = -2.0 * (rho_bar_b - rho_bar_a[:, None]) * geom.r2 / (geom.r2 + eta2)
+    return delta * h * c0 * jnp.sum(psi * geom.grad * vol_b, axis=1)
+
+
+def artificial_viscosity(v_dot_x, r2, rho_bar_a, rho_bar_b, h, c0, alpha, beta):
+    """Monaghan (1992) π_ab of eq. 7 (acts only on approaching pairs):
+    π_ab = (-α c̄ μ_ab + β μ_ab²)/ρ̄_ab,  μ_ab = h v_ab·x_ab/(r² + 0.01h²).
+    c̄ = c0: in the weakly compressible regime the local sound speed differs from c0 by
+    O(ρ/ρ0 - 1) ~ 1%, and a constant saves a gather per pair."""
+    mu = h * v_dot_x / (r2 + 0.01 * h * h)
+    rho_mean = 0.5 * (rho_bar_a[:, None] + rho_bar_b)
+    return jnp.where(v_dot_x < 0.0, (-alpha * c0 * mu + beta * mu * mu) / rho_mean, 0.0)
+
+
+def laminar_viscosity_coefficient(model, r2, grad, rho_bar_a, rho_bar_b, h, mu):
+    """Π_ab^visc of eq. 7 written as a coefficient c_ab with Π term = Σ_b m_b c_ab v_ab:
+
+    lo_shao (Lo & Shao 2002, the paper's ref. 15): c_ab = 4 (μ_a+μ_b) x_ab·∇W / ((ρ̄_a+ρ̄_b)² (r²+η²))
+    morris  (Morris et al. 1997):                  c_ab = (μ_a+μ_b) x_ab·∇W / (ρ̄_a ρ̄_b (r²+η²))
+    with μ_a = μ_b = μ, x_ab·∇_a W = r² F, η² = 0.01 h².
+    """
+    x_dot_grad = r2 * grad / (r2 + 0.01 * h * h)
+    if model == "lo_shao":
+        s = rho_bar_a[:, None] + rho_bar_b
+        return 8.0 * mu * x_dot_grad / (s * s)
+    if model == "morris":
+        return 2.0 * mu * x_dot_grad / (rho_bar_a[:, None] * rho_bar_b)
+    raise ValueError(f"fluid.viscosity: unknown model {model!r}")

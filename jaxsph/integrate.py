@@ -1,0 +1,247 @@
+"""Time stepping and the scan driver.
+
+Scheme: kick–drift–kick leapfrog (velocity Verlet) with one right-hand-side
+evaluation per step::
+
+    v½ = vⁿ + ½Δt aⁿ,          ρ̄½ = ρ̄ⁿ + ½Δt Dⁿ
+    xⁿ⁺¹ = xⁿ + Δt v½
+    aⁿ⁺¹, Dⁿ⁺¹ = rhs(xⁿ⁺¹, vⁿ + Δt aⁿ, ρ̄ⁿ + Δt Dⁿ)
+    vⁿ⁺¹ = v½ + ½Δt aⁿ⁺¹,      ρ̄ⁿ⁺¹ = ρ̄½ + ½Δt Dⁿ⁺¹
+
+Why: it is symplectic and time-reversible for the conservative (pressure)
+part, so energy does not drift over the 10⁵–10⁶ steps of a weakly
+compressible run, it is second order, and it costs one force evaluation per
+step (a predictor–corrector costs two). Velocity-dependent terms (viscosity)
+see a first-order velocity predictor, as in Monaghan's (2005) leapfrog.
+
+``rollout`` = outer ``lax.scan`` over frames × inner ``lax.scan`` over steps,
+jit-compiled once per (scene config, frame and step counts, capacities). The
+host loop in :func:`run` handles chunks: progress bar, overflow check and
+recompute, NaN/escape decoding, HDF5 writes. It never syncs per step.
+"""
+from __future__ import annotations
+
+import functools
+import math
+import time as _time
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import boundaries, diagnostics, neighbors
+from .physics import make_rhs
+from .state import ERR_ESCAPED, ERR_NAN, ERR_NEIGHBOR_OVERFLOW, State
+
+# ---- stability bounds -----------------------------------------------------------
+
+ACOUSTIC_CFL = 0.4  # Δt <= 0.4 h / (c0 + v_max): stability bound for the acoustic waves
+VISCOUS_NUMBER = 0.125  # Δt <= 0.125 h² ρ0/μ (Morris et al. 1997)
+FORCE_NUMBER = 0.25  # Δt <= 0.25 sqrt(h/|g|) (Monaghan 1992)
+DEFAULT_SAFETY = 0.6  # default Δt = 0.6 × bound, i.e. an acoustic Courant number of 0.24
+
+
+def stability_bounds(cfg, params, v_max: float = 0.0) -> dict:
+    """Named upper bounds on Δt [s] from the CFL, viscous and body-force conditions (host side)."""
+    fp = params.fluid
+    h = cfg.h
+    c0 = float(fp.eos.c0)
+    out = {"acoustic CFL 0.4 h/(c0+v_max)": ACOUSTIC_CFL * h / (c0 + v_max)}
+    if cfg.physics.fluid.viscosity is not None and float(fp.mu) > 0:
+        out["viscous 0.125 h² ρ0/μ"] = VISCOUS_NUMBER * h * h * float(fp.eos.rho0) / float(fp.mu)
+    g = float(np.linalg.norm(np.asarray(params.gravity)))
+    if cfg.physics.gravity and g > 0:
+        out["body force 0.25 sqrt(h/|g|)"] = FORCE_NUMBER * math.sqrt(h / g)
+    return out
+
+
+def stable_dt(cfg, params, v_max: float = 0.0, safety: float = DEFAULT_SAFETY) -> float:
+    """Default time step: ``safety`` × the tightest stability bound."""
+    return safety * min(stability_bounds(cfg, params, v_max).values())
+
+
+def check_dt(cfg, params, v_max: float = 0.0) -> None:
+    """ValueError naming the violated bound if ``params.dt`` exceeds a stability limit."""
+    dt = float(params.dt)
+    if not (math.isfinite(dt) and dt > 0):
+        raise ValueError(f"dt = {dt}: must be a finite number > 0")
+    for name, bound in stability_bounds(cfg, params, v_max).items():
+        if dt > bound * (1 + 1e-9):
+            raise ValueError(f"dt = {dt:.6g} s: above the stability bound {name} = {bound:.6g} s")
+
+
+# ---- one step --------------------------------------------------------------------
+
+_TRACES = {"rollout": 0}
+
+
+def trace_count() -> int:
+    """How many times :func:`rollout` has been traced (compiled) in this process."""
+    return _TRACES["rollout"]
+
+
+def _rho0(params):
+    return params.fluid.eos.rho0
+
+
+def make_step(cfg):
+    """``step(params, state, nbrs) -> (state, nbrs)``: one leapfrog step with error bits."""
+    rhs = make_rhs(cfg)
+    box = jnp.asarray(cfg.box)
+
+    def step(params, state: State, nbrs):
+        dt = params.dt
+        half = 0.5 * dt
+        v_half = state.velocity + half * state.acceleration
+        rho_half = state.density + half * state.density_rate
+        position = state.position + dt * v_half
+        nbrs = neighbors.update_sph(position, nbrs)
+        v_pred = v_half + half * state.acceleration
+        rho_pred = rho_half + half * state.density_rate
+        acc, drho = rhs(params, position, v_pred, rho_pred, state.mass, nbrs.idx)
+        velocity = v_half + half * acc
+        density = boundaries.clamp_wall_density(cfg, rho_half + half * drho, _rho0(params))
+        step_no = state.step + 1
+        state = state._replace(position=position, velocity=velocity, density=density, acceleration=acc,
+                               density_rate=drho, time=state.time + dt, step=step_no)
+        return _flag_errors(state, box), nbrs
+
+    return step
+
+
+def _flag_errors(state: State, box) -> State:
+    """Set error bits; remember the first step and particle that raised one (O(N) per step)."""
+    finite = (jnp.all(jnp.isfinite(state.position), axis=1) & jnp.all(jnp.isfinite(state.velocity), axis=1)
+              & jnp.isfinite(state.density))
+    inside = jnp.all((state.position >= 0.0) & (state.position < box), axis=1)
+    bad_nan = ~finite
+    bad_out = finite & ~inside
+    code = jnp.where(jnp.any(bad_nan), ERR_NAN, 0) | jnp.where(jnp.any(bad_out), ERR_ESCAPED, 0)
+    first = (state.error == 0) & (code != 0)
+    particle = jnp.argmax(bad_nan | bad_out).astype(jnp.int32)
+    return state._replace(
+        error=state.error | code,
+        error_step=jnp.where(first, state.step, state.error_step),
+        error_particle=jnp.where(first, particle, state.error_particle))
+
+
+# ---- rollout ---------------------------------------------------------------------
+
+def default_save(params, state: State) -> dict:
+    """Per-frame output ``save_fn(params, state)``: positions, velocities and densities."""
+    return {"position": state.position, "velocity": state.velocity, "density": state.density}
+
+
+@functools.partial(jax.jit, static_argnames=("cfg", "n_frames", "steps_per_frame", "save_fn", "checkpoint"))
+def rollout(cfg, params, state, nbrs, n_frames: int, steps_per_frame: int,
+            save_fn: Callable = default_save, checkpoint: bool = False):
+    """Advance ``n_frames × steps_per_frame`` steps; return ``(state, nbrs, frames)``.
+
+    frames: pytree of ``save_fn(params, state)`` stacked over frames (leading axis n_frames), plus
+    ``"time"``. ``checkpoint=True`` wraps the inner scan in ``jax.checkpoint`` so reverse-mode
+    memory grows with the number of frames, not steps.
+    """
+    _TRACES["rollout"] += 1
+    step = make_step(cfg)
+
+    def inner(carry, _):
+        s, nb = carry
+        return step(params, s, nb), None
+
+    def frame(carry, _):
+        (s, nb), _ = jax.lax.scan(inner, carry, None, length=steps_per_frame)
+        out = dict(save_fn(params, s))
+        out["time"] = s.time
+        return (s, nb), out
+
+    if checkpoint:
+        frame = jax.checkpoint(frame)
+    (state, nbrs), frames = jax.lax.scan(frame, (state, nbrs), None, length=n_frames)
+    return state, nbrs, frames
+
+
+@functools.partial(jax.jit, static_argnames=("cfg",))
+def _evaluate_rates(cfg, params, state, nbrs):
+    acc, drho = make_rhs(cfg)(params, state.position, state.velocity, state.density, state.mass, nbrs.idx)
+    return state._replace(acceleration=acc, density_rate=drho)
+
+
+def prepare(cfg, params, state, capacity: int | None = None):
+    """Allocate the neighbour list (host) and evaluate the initial rates. Returns (state, nbrs)."""
+    nbrs = neighbors.allocate_sph(cfg, state.position, capacity)
+    return _evaluate_rates(cfg, params, state, nbrs), nbrs
+
+
+# ---- host driver -------------------------------------------------------------------
+
+class SimulationError(RuntimeError):
+    """A run went unstable or left its domain; the message names step, particle and field."""
+
+
+class RunResult(NamedTuple):
+    state: State
+    nbrs: object
+    frames: dict  # numpy arrays stacked over all frames
+    wall_s: float  # wall time of the stepping (all chunks, excluding the first compile)
+    compile_s: float  # wall time of the first chunk minus a steady chunk's estimate
+    recomputed_chunks: int  # chunks redone after a neighbour-list overflow
+
+
+def run(cfg, params, state, *, n_frames: int, steps_per_frame: int, frames_per_chunk: int = 10,
+        writer=None, save_fn: Callable = default_save, progress: bool = True, nbrs=None,
+        diagnostics_fn: Callable | None = None) -> RunResult:
+    """Run ``n_frames`` frames in chunks of ``frames_per_chunk`` frames.
+
+    After each chunk the host checks the neighbour-list overflow flag (on overflow the list
+    is reallocated with more capacity from the chunk's start positions and the chunk is
+    recomputed, so no pair is ever dropped), decodes error bits (raising
+    :class:`SimulationError` naming the step, the particle and the field), and appends the
+    chunk's frames to ``writer`` (a :class:`jaxsph.io.FrameWriter`), which flushes.
+    """
+    check_dt(cfg, params)
+    if nbrs is None:
+        state, nbrs = prepare(cfg, params, state)
+    from tqdm.auto import tqdm
+
+    bar = tqdm(total=n_frames, desc=cfg.name, unit="frame", disable=not progress)
+    chunks, done, recomputed = [], 0, 0
+    wall = compile_s = 0.0
+    first = True
+    while done < n_frames:
+        n = min(frames_per_chunk, n_frames - done)
+        start_state, start_nbrs = state, nbrs
+        t0 = _time.perf_counter()
+        new_state, new_nbrs, frames = rollout(cfg, params, start_state, start_nbrs, n, steps_per_frame, save_fn)
+        overflow = bool(neighbors.overflowed(new_nbrs))
+        elapsed = _time.perf_counter() - t0
+        if overflow:
+            # Recompute the chunk from its saved start with a list sized for both ends of it.
+            recomputed += 1
+            need = max(neighbors.occupancy(neighbors.allocate_sph(cfg, new_state.position).idx),
+                       neighbors.occupancy(neighbors.allocate_sph(cfg, start_state.position).idx))
+            capacity = int(math.ceil(1.15 * max(need, start_nbrs.idx.shape[1] + 1)))
+            nbrs = neighbors.allocate_sph(cfg, start_state.position, capacity)
+            state = start_state
+            first = True  # the new capacity compiles anew
+            continue
+        if first:
+            compile_s += elapsed
+            first = False
+        else:
+            wall += elapsed
+        state, nbrs = new_state, new_nbrs
+        err = int(state.error)
+        if err:
+            raise SimulationError(diagnostics.describe_error(cfg, state))
+        frames = jax.tree_util.tree_map(np.asarray, frames)
+        if writer is not None:
+            writer.write_frames(frames["time"], {k: v for k, v in frames.items() if k != "time"})
+            if diagnostics_fn is not None:
+                writer.write_series(diagnostics_fn(frames))
+        chunks.append(frames)
+        done += n
+        bar.update(n)
+    bar.close()
+    all_frames = {k: np.concatenate([c[k] for c in chunks]) for k in chunks[0]} if chunks else {}
+    return RunResult(state, nbrs, all_frames, wall, compile_s, recomputed)

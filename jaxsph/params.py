@@ -1,0 +1,121 @@
+"""Traced physical parameters: pytrees whose leaves are all arrays.
+
+Every physical number a user may differentiate or vmap over lives here, never
+in a closure or in :class:`~jaxsph.config.SceneConfig`. Params are
+``NamedTuple`` trees so ``jax.grad``, ``jax.vmap`` and optax act on them with
+no filtering, and a leaf is addressed by its dotted path (``"fluid.mu"``,
+``"fluid.eos.c0"``), see :func:`flatten` and :func:`replace`.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple, Optional
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from .eos import LinearParams, MieGruneisenParams, TaitParams
+
+
+class FluidParams(NamedTuple):
+    """Fluid constants (eqs. 6–8). ``eos`` holds the EOS's own parameter tuple."""
+
+    eos: NamedTuple  # TaitParams | LinearParams | MieGruneisenParams
+    mu: jnp.ndarray  # dynamic viscosity μ_f [Pa s]
+    alpha: jnp.ndarray  # Monaghan artificial viscosity α [-]
+    beta: jnp.ndarray  # Monaghan artificial viscosity β [-]
+    delta: jnp.ndarray  # density-diffusion coefficient δ [-] (used only when the scene declares it)
+
+
+class Params(NamedTuple):
+    fluid: Optional[FluidParams]
+    gravity: jnp.ndarray  # [dim] body acceleration [m/s²]
+    dt: jnp.ndarray  # time step [s]
+
+
+# ---- material sets -----------------------------------------------------------
+
+# Water, Mie–Grüneisen (eq. 8). "paper": Table 1 of the paper. "lsdyna": the set widely used in
+# LS-DYNA material libraries (C=1480, S1=2.56, S2=-1.986, S3=0.2268, Γ0=0.4934; secondary
+# sources, see shared/reference/README.md).
+WATER_MIE_GRUNEISEN = {
+    "paper": dict(rho0=1000.0, c0=1480.0, gamma0=0.5, a=0.0, s1=2.56, s2=1.98, s3=1.23),
+    "lsdyna": dict(rho0=1000.0, c0=1480.0, gamma0=0.4934, a=0.0, s1=2.56, s2=-1.986, s3=0.2268),
+}
+
+# OFHC copper, Mie–Grüneisen (eq. 13, Table 2): S_a -> s1, no S2/S3/a.
+COPPER_MIE_GRUNEISEN = dict(rho0=8960.0, c0=3940.0, gamma0=1.99, a=0.0, s1=1.5, s2=0.0, s3=0.0)
+
+
+def _arr(x, dtype):
+    return jnp.asarray(x, dtype=dtype)
+
+
+def water_mie_gruneisen(set: str = "paper", dtype="float32") -> MieGruneisenParams:
+    if set not in WATER_MIE_GRUNEISEN:
+        raise ValueError(f"set: unknown water Mie–Grüneisen set {set!r}; valid: {sorted(WATER_MIE_GRUNEISEN)}")
+    return MieGruneisenParams(**{k: _arr(v, dtype) for k, v in WATER_MIE_GRUNEISEN[set].items()})
+
+
+def copper_mie_gruneisen(dtype="float32") -> MieGruneisenParams:
+    return MieGruneisenParams(**{k: _arr(v, dtype) for k, v in COPPER_MIE_GRUNEISEN.items()})
+
+
+def eos_params(name: str, *, rho0=1000.0, c0=1480.0, gamma=7.0, set="paper", dtype="float32"):
+    """EOS parameters by EOS name; c0 is the (possibly artificial) sound speed."""
+    if name == "tait":
+        return TaitParams(_arr(rho0, dtype), _arr(c0, dtype), _arr(gamma, dtype))
+    if name == "linear":
+        return LinearParams(_arr(rho0, dtype), _arr(c0, dtype))
+    if name == "mie_gruneisen":
+        return water_mie_gruneisen(set, dtype)
+    raise ValueError(f"eos: unknown name {name!r}; valid: ['linear', 'mie_gruneisen', 'tait']")
+
+
+def fluid_params(eos, *, mu=1.0e-3, alpha=0.01, beta=0.0, delta=0.1, dtype="float32") -> FluidParams:
+    return FluidParams(eos, _arr(mu, dtype), _arr(alpha, dtype), _arr(beta, dtype), _arr(delta, dtype))
+
+
+# ---- addressing leaves by name ----------------------------------------------
+
+def flatten(tree, prefix="") -> dict:
+    """Dotted-name view of a params tree: ``{"fluid.eos.c0": leaf, ...}`` (None sub-trees skipped)."""
+    out = {}
+    if tree is None:
+        return out
+    if hasattr(tree, "_fields"):
+        for name in tree._fields:
+            out.update(flatten(getattr(tree, name), f"{prefix}{name}."))
+        return out
+    out[prefix[:-1]] = tree
+    return out
+
+
+def get(tree, path: str):
+    """Leaf at dotted ``path``; a ValueError lists the valid names."""
+    node = tree
+    for part in path.split("."):
+        if not hasattr(node, "_fields") or part not in node._fields:
+            raise ValueError(f"params: unknown name {path!r}; valid: {sorted(flatten(tree))}")
+        node = getattr(node, part)
+    return node
+
+
+def replace(tree, path: str, value):
+    """Copy of ``tree`` with the leaf at dotted ``path`` replaced (cast to that leaf's dtype)."""
+    get(tree, path)  # validates the path
+    head, _, rest = path.partition(".")
+    child = getattr(tree, head)
+    if rest:
+        return tree._replace(**{head: replace(child, rest, value)})
+    return tree._replace(**{head: jnp.asarray(value, dtype=jnp.asarray(child).dtype)})
+
+
+def to_numpy(tree) -> dict:
+    """Flat dict of numpy arrays, for HDF5 ``/meta/params`` and JSON reports."""
+    return {k: np.asarray(v) for k, v in flatten(tree).items()}
+
+
+def cast(tree, dtype):
+    """All floating leaves cast to ``dtype``."""
+    return jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype=dtype), tree)

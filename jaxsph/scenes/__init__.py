@@ -1,0 +1,26 @@
+"""Scene registry: ``build(name, **overrides) -> (cfg, params, state)``.
+
+Each scene module provides ``DEFAULTS`` (the keys ``--set`` accepts), ``build(**overrides)``,
+``run_plan(cfg, params)`` -> (n_frames, steps_per_frame) and ``validate(size)`` -> metric dicts.
+"""
+from __future__ import annotations
+
+from . import dam_break, hydrostatic
+
+SCENES = {"hydrostatic": hydrostatic, "dam_break": dam_break}
+
+
+def get(name: str):
+    try:
+        return SCENES[name]
+    except KeyError:
+        raise ValueError(f"scene: unknown name {name!r}; valid: {sorted(SCENES)}") from None
+
+
+def build(name: str, **overrides):
+    """(cfg, params, state) of scene ``name``; unknown override keys raise a ValueError listing the valid ones."""
+    return get(name).build(**overrides)
+
+
+def names() -> list:
+    return sorted(SCENES)
