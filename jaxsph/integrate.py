@@ -96,7 +96,7 @@ def make_step(cfg):
         v_half = state.velocity + half * state.acceleration
         rho_half = state.density + half * state.density_rate
         position = state.position + dt * v_half
-        nbrs = neighbors.update_sph(position, nbrs)
+        nbrs = neighbors.update_sph(cfg, position, nbrs)
         v_pred = v_half + half * state.acceleration
         rho_pred = rho_half + half * state.density_rate
         acc, drho = rhs(params, position, v_pred, rho_pred, state.mass, nbrs.idx)

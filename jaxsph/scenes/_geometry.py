@@ -10,18 +10,21 @@ def lattice(x0, y0, nx, ny, dx):
     return np.stack([x0 + (i.ravel() + 0.5) * dx, y0 + (j.ravel() + 0.5) * dx], axis=1)
 
 
-def tank_walls(x0, y0, width, height, dx, layers):
-    """Dummy-particle layers of an open-top tank whose inner faces are x = x0, x = x0 + width, y = y0.
+def tank_walls(x0, y0, width, height, dx, layers, lid=False):
+    """Dummy-particle layers of a tank whose inner faces are x = x0, x = x0 + width, y = y0
+    (and y = y0 + height when ``lid``: a closed tank).
 
-    The layers sit on the same lattice as the fluid (spacing dx, offset dx/2 from the inner face),
-    bottom layers run under the side walls so the corners are filled. Returns [n, 2].
+    The layers sit on the same lattice as the fluid (spacing dx, offset dx/2 from the inner face);
+    bottom (and lid) layers run over the side walls so the corners are filled. Returns [n, 2].
     """
     nx = int(round(width / dx))
     ny = int(round(height / dx))
-    bottom = lattice(x0 - layers * dx, y0 - layers * dx, nx + 2 * layers, layers, dx)
-    left = lattice(x0 - layers * dx, y0, layers, ny, dx)
-    right = lattice(x0 + nx * dx, y0, layers, ny, dx)
-    return np.concatenate([bottom, left, right])
+    parts = [lattice(x0 - layers * dx, y0 - layers * dx, nx + 2 * layers, layers, dx),
+             lattice(x0 - layers * dx, y0, layers, ny, dx),
+             lattice(x0 + nx * dx, y0, layers, ny, dx)]
+    if lid:
+        parts.append(lattice(x0 - layers * dx, y0 + ny * dx, nx + 2 * layers, layers, dx))
+    return np.concatenate(parts)
 
 
 def tait_hydrostatic_density(depth, rho0, c0, g, gamma=7.0):

@@ -16,7 +16,7 @@ G = 9.81
 
 def build_tank(*, name, water_width, water_height, tank_width, wall_height, headroom, dx, h_factor,
                c0_factor, eos, mu, alpha, beta, delta, density_diffusion, negative_pressure, viscosity,
-               layers, dtype, dt=None, extras=()):
+               layers, dtype, dt=None, lid=False, extras=()):
     """Water block [0, water_width] × [0, water_height] against the left wall of an open tank.
 
     Sound speed c0 = c0_factor × sqrt(g water_height) (max free-fall speed sqrt(2 g H) -> Mach
@@ -32,8 +32,8 @@ def build_tank(*, name, water_width, water_height, tank_width, wall_height, head
     x0 = y0 = margin
     nx, ny = int(round(water_width / dx)), int(round(water_height / dx))
     fluid_pos = lattice(x0, y0, nx, ny, dx)
-    wall_pos = tank_walls(x0, y0, tank_width, wall_height, dx, layers)
-    box = (x0 + tank_width + margin, y0 + wall_height + headroom)
+    wall_pos = tank_walls(x0, y0, tank_width, wall_height, dx, layers, lid=lid)
+    box = (x0 + tank_width + margin, y0 + wall_height + (margin if lid else headroom))
 
     c0 = c0_factor * math.sqrt(G * water_height)
     rho0 = 1000.0
@@ -52,7 +52,7 @@ def build_tank(*, name, water_width, water_height, tank_width, wall_height, head
                       box=tuple(float(b) for b in box), physics=physics, skin=float(skin), dtype=dtype,
                       extras=tuple(extras) + (("x0", x0), ("y0", y0), ("L", float(water_width)),
                                               ("H", float(water_height)), ("tank_width", float(tank_width)),
-                                              ("wall_height", float(wall_height))))
+                                              ("wall_height", float(wall_height)), ("lid", bool(lid))))
     eos_p = P.eos_params(eos, rho0=rho0, c0=c0, dtype=dtype)
     prm = P.Params(fluid=P.fluid_params(eos_p, mu=mu, alpha=alpha, beta=beta, delta=delta, dtype=dtype),
                    gravity=jnp.asarray([0.0, -G], dtype), dt=jnp.asarray(1.0, dtype))

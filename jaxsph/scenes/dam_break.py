@@ -13,7 +13,7 @@ import numpy as np
 
 from ._tank import G, build_tank
 
-DEFAULTS = dict(dx=0.02, L=1.0, tank_length=4.0, wall_height=3.0, h_factor=1.25, c0_factor=10.0, eos="tait",
+DEFAULTS = dict(dx=0.02, L=1.0, tank_length=4.0, wall_height=3.0, lid=True, h_factor=1.25, c0_factor=10.0, eos="tait",
                 mu=1.0e-3, alpha=0.05, beta=0.0, delta=0.1, density_diffusion="molteni",
                 negative_pressure="clamp", viscosity="lo_shao", layers=3, dtype="float32", dt=None,
                 T_end=8.0, frame_dT=0.1)
@@ -36,7 +36,7 @@ def build(**overrides):
                       c0_factor=o["c0_factor"], eos=o["eos"], mu=o["mu"], alpha=o["alpha"], beta=o["beta"],
                       delta=o["delta"], density_diffusion=o["density_diffusion"],
                       negative_pressure=o["negative_pressure"], viscosity=o["viscosity"], layers=o["layers"],
-                      dtype=o["dtype"], dt=o["dt"])
+                      dtype=o["dtype"], dt=o["dt"], lid=bool(o["lid"]))
 
 
 def time_scale(cfg):
@@ -69,7 +69,7 @@ def make_save(cfg):
     return save
 
 
-def front(cfg, frames, dt_frame=None):
+def front(cfg, frames):
     """(T [F], Z [F]) from frames holding 'time' and 'front_x'."""
     T = np.asarray(frames["time"]) / time_scale(cfg)
     Z = (np.asarray(frames["front_x"]) - cfg.extra("x0")) / cfg.extra("L")
@@ -103,3 +103,42 @@ def front_errors(T, Z):
     sel = (t_ko > 0) & (t_ko <= 3.1)
     ko = float(np.mean(np.abs(np.interp(t_ko[sel], T, Z) - z_ko[sel])))
     return float(np.max(rel)), ko
+
+
+# Mean |ΔZ| over the 8 Koshizuka & Oka points (T <= 3.1) scored by established CPU codes at
+# dx = 0.02 L (issue #2): 0.22–0.27. We must do at least as well as the best of them.
+KO_ESTABLISHED_BEST = 0.22
+WALL_PRESSURE_BOUND = 10.0  # max dummy-particle pressure / (ρ0 g 2L): impact peaks stay bounded
+
+
+def validate(size="ci"):
+    """Metrics for `jaxsph validate dam_break`: front vs both experiments (T <= 3) and the
+    stability run through the far-wall impact and the plunging wave to T = 8."""
+    from ._validate import metric
+
+    from .. import integrate
+
+    cfg, params, state = build(dx=0.02 if size == "ci" else 0.01)
+    n_frames, spf = run_plan(cfg, params)
+    res = integrate.run(cfg, params, state, n_frames=n_frames, steps_per_frame=spf, save_fn=make_save(cfg),
+                        progress=False)  # raises SimulationError on NaN or escape
+    T, Z = front(cfg, res.frames)
+    mm, ko = front_errors(T, Z)
+    p_scale = float(params.fluid.eos.rho0) * G * 2 * cfg.extra("L")
+    wall_p = float(np.max(res.frames["wall_p_max"])) / p_scale
+    x0, y0, L = cfg.extra("x0"), cfg.extra("y0"), cfg.extra("L")
+    pos = res.frames["position"][:, :cfg.n_fluid]
+    outside = int(np.sum((pos[..., 0] < x0) | (pos[..., 0] > x0 + cfg.extra("tank_width"))
+                         | (pos[..., 1] < y0) | (pos[..., 1] > y0 + cfg.extra("wall_height"))))
+    common = dict(particles=cfg.n_fluid, steps=n_frames * spf, wall_s=res.wall_s + res.compile_s)
+    return [
+        metric("dam_break", "martin_moyce_front_max_rel_error_T1_3", mm, 0.0, 0.10, rel_error=mm, **common,
+               source="Martin & Moyce 1952, n^2 = 2, both column sizes, 1 <= T <= 3"),
+        metric("dam_break", "koshizuka_oka_front_mean_abs_dZ_T3.1", ko, 0.0, KO_ESTABLISHED_BEST, rel_error=ko,
+               **common, source="Koshizuka & Oka 1996, 8 points T <= 3.1; established codes 0.22-0.27"),
+        metric("dam_break", "fluid_particles_outside_tank_to_T8", outside, 0, 0, **common,
+               source="tank faces; run to T = 8 through impact and plunging wave without NaN"),
+        metric("dam_break", "max_wall_pressure_over_rho_g_2L", wall_p, 0.0, WALL_PRESSURE_BOUND,
+               passed=bool(np.isfinite(wall_p) and wall_p < WALL_PRESSURE_BOUND), rel_error=wall_p, **common,
+               source="bounded impact pressure (hydrostatic scale rho0 g 2L)"),
+    ]

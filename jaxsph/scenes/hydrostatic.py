@@ -30,6 +30,13 @@ def _merge(overrides):
     return {**DEFAULTS, **overrides}
 
 
+def make_save(cfg):
+    """Per-frame output: positions, velocities, densities and the fluid kinetic energy."""
+    from ._validate import save_with_energy
+
+    return save_with_energy(cfg)
+
+
 def run_plan(cfg, params, t_end=None, n_frames=None):
     """(n_frames, steps_per_frame) covering t_end."""
     t_end = DEFAULTS["t_end"] if t_end is None else t_end
