@@ -14,13 +14,11 @@ import jax.numpy as jnp
 from . import fluid
 
 
-def dynamic_wall_density_rate(cfg, kernel, position, density, pos_cols, vel_cols, vol_pad, idx):
-    """Eq. 6 for wall rows (v_a = 0): dρ̄_a/dt = ρ̄_a Σ_b (m_b/ρ̄_b) (0 - v_b)·∇_a W_ab.  [n_wall]."""
-    nf, dim = cfg.n_fluid, cfg.dim
-    idx_w = idx[nf:]
-    geom = fluid.pair_geometry(kernel, cfg.h, dim, position[nf:], pos_cols, idx_w)
-    dv = fluid.relative_velocity(None, vel_cols, idx_w, dim, wall_rows=True)
-    rate, _ = fluid.continuity_rate(density[nf:], vol_pad[idx_w], geom, dv)
+def dynamic_wall_density_rate(kernel, h, dim, pos_a, rho_a, pos_cols, vel_cols, rho_pad, m_b, idx_rows):
+    """Eq. 6 for a block of wall rows (v_a = 0): dρ̄_a/dt = ρ̄_a Σ_b (m_b/ρ̄_b) (0 - v_b)·∇_a W_ab.  [B]."""
+    geom = fluid.pair_geometry(kernel, h, dim, pos_a, pos_cols, idx_rows)
+    dv = fluid.relative_velocity(None, vel_cols, idx_rows, dim, wall_rows=True)
+    rate, _ = fluid.continuity_rate(rho_a, m_b / rho_pad[idx_rows], geom, dv)
     return rate
 
 

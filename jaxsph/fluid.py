@@ -52,35 +52,43 @@ def continuity_rate(rho_bar_a, vol_b, geom: PairGeometry, dv):
     return rho_bar_a * jnp.sum(vol_b * v_dot_x * geom.grad, axis=1), v_dot_x
 
 
-def density_diffusion_rate(rho_bar_a, rho_bar_b, vol_b, geom: PairGeometry, h, c0, delta):
+class PairFactors(NamedTuple):
+    """Reciprocals shared by the viscous terms of one block of pairs, each [R, K]."""
+
+    inv_r2eta: jnp.ndarray  # 1/(r² + η²), η² = 0.01 h²
+    inv_rho_sum: jnp.ndarray  # 1/(ρ̄_a + ρ̄_b)
+
+
+def pair_factors(geom: PairGeometry, rho_bar_a, rho_bar_b, h) -> PairFactors:
+    return PairFactors(1.0 / (geom.r2 + 0.01 * h * h), 1.0 / (rho_bar_a[:, None] + rho_bar_b))
+
+
+def density_diffusion_rate(rho_bar_a, rho_bar_b, vol_b, geom: PairGeometry, f: PairFactors, h, c0, delta):
     """Molteni & Colagrossi (2009) δ-term added to eq. 6:
-    D_a = δ h c0 Σ_b ψ_ab·∇_a W_ab V_b,  ψ_ab = 2 (ρ̄_b - ρ̄_a) x_ba/|x_ab|²  (η² = 0.01 h²)."""
-    eta2 = 0.01 * h * h
-    psi = -2.0 * (rho_bar_b - rho_bar_a[:, None]) * geom.r2 / (geom.r2 + eta2)
+    D_a = δ h c0 Σ_b ψ_ab·∇_a W_ab V_b,  ψ_ab = 2 (ρ̄_b - ρ̄_a) x_ba/(|x_ab|² + η²)."""
+    psi = -2.0 * (rho_bar_b - rho_bar_a[:, None]) * geom.r2 * f.inv_r2eta
     return delta * h * c0 * jnp.sum(psi * geom.grad * vol_b, axis=1)
 
 
-def artificial_viscosity(v_dot_x, r2, rho_bar_a, rho_bar_b, h, c0, alpha, beta):
+def artificial_viscosity(v_dot_x, f: PairFactors, h, c0, alpha, beta):
     """Monaghan (1992) π_ab of eq. 7 (acts only on approaching pairs):
-    π_ab = (-α c̄ μ_ab + β μ_ab²)/ρ̄_ab,  μ_ab = h v_ab·x_ab/(r² + 0.01h²).
+    π_ab = (-α c̄ μ_ab + β μ_ab²)/ρ̄_ab,  μ_ab = h v_ab·x_ab/(r² + 0.01h²),  ρ̄_ab = (ρ̄_a+ρ̄_b)/2.
     c̄ = c0: in the weakly compressible regime the local sound speed differs from c0 by
     O(ρ/ρ0 - 1) ~ 1%, and a constant saves a gather per pair."""
-    mu = h * v_dot_x / (r2 + 0.01 * h * h)
-    rho_mean = 0.5 * (rho_bar_a[:, None] + rho_bar_b)
-    return jnp.where(v_dot_x < 0.0, (-alpha * c0 * mu + beta * mu * mu) / rho_mean, 0.0)
+    mu = h * v_dot_x * f.inv_r2eta
+    return jnp.where(v_dot_x < 0.0, 2.0 * (-alpha * c0 * mu + beta * mu * mu) * f.inv_rho_sum, 0.0)
 
 
-def laminar_viscosity_coefficient(model, r2, grad, rho_bar_a, rho_bar_b, h, mu):
+def laminar_viscosity_coefficient(model, geom: PairGeometry, f: PairFactors, rho_bar_a, rho_bar_b, mu):
     """Π_ab^visc of eq. 7 written as a coefficient c_ab with Π term = Σ_b m_b c_ab v_ab:
 
     lo_shao (Lo & Shao 2002, the paper's ref. 15): c_ab = 4 (μ_a+μ_b) x_ab·∇W / ((ρ̄_a+ρ̄_b)² (r²+η²))
     morris  (Morris et al. 1997):                  c_ab = (μ_a+μ_b) x_ab·∇W / (ρ̄_a ρ̄_b (r²+η²))
     with μ_a = μ_b = μ, x_ab·∇_a W = r² F, η² = 0.01 h².
     """
-    x_dot_grad = r2 * grad / (r2 + 0.01 * h * h)
+    x_dot_grad = geom.r2 * geom.grad * f.inv_r2eta
     if model == "lo_shao":
-        s = rho_bar_a[:, None] + rho_bar_b
-        return 8.0 * mu * x_dot_grad / (s * s)
+        return 8.0 * mu * x_dot_grad * f.inv_rho_sum * f.inv_rho_sum
     if model == "morris":
         return 2.0 * mu * x_dot_grad / (rho_bar_a[:, None] * rho_bar_b)
     raise ValueError(f"fluid.viscosity: unknown model {model!r}")

@@ -188,6 +188,9 @@ class RunResult(NamedTuple):
     recomputed_chunks: int  # chunks redone after a neighbour-list overflow
 
 
+MAX_RECOMPUTES = 20  # per run: each one recompiles, so more means the scene is ill-posed
+
+
 def run(cfg, params, state, *, n_frames: int, steps_per_frame: int, frames_per_chunk: int = 10,
         writer=None, save_fn: Callable = default_save, progress: bool = True, nbrs=None,
         diagnostics_fn: Callable | None = None) -> RunResult:
@@ -216,12 +219,13 @@ def run(cfg, params, state, *, n_frames: int, steps_per_frame: int, frames_per_c
         overflow = bool(neighbors.overflowed(new_nbrs))
         elapsed = _time.perf_counter() - t0
         if overflow:
-            # Recompute the chunk from its saved start with a list sized for both ends of it.
+            # Recompute the chunk from its saved start with capacities that cover both ends of it.
             recomputed += 1
-            need = max(neighbors.occupancy(neighbors.allocate_sph(cfg, new_state.position).idx),
-                       neighbors.occupancy(neighbors.allocate_sph(cfg, start_state.position).idx))
-            capacity = int(math.ceil(1.15 * max(need, start_nbrs.idx.shape[1] + 1)))
-            nbrs = neighbors.allocate_sph(cfg, start_state.position, capacity)
+            if recomputed > MAX_RECOMPUTES:
+                raise SimulationError(f"{cfg.name}: neighbour list still overflowing after {MAX_RECOMPUTES} "
+                                      f"reallocations (K = {start_nbrs.idx.shape[1]}) at step {int(start_state.step)}")
+            nbrs = neighbors.reallocate_sph(cfg, start_nbrs, start_state.position,
+                                            [start_state.position, new_state.position])
             state = start_state
             first = True  # the new capacity compiles anew
             continue

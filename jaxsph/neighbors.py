@@ -66,10 +66,46 @@ def _candidates(search: _CellSearch, cells, points):
     hash_mult = jnp.asarray([int(np.prod(search.cells_per_side[:d])) for d in range(dim)], jnp.int32)
     own = jnp.floor(points / jnp.asarray(search.cell_size, points.dtype)).astype(jnp.int32)
     offsets = jnp.asarray(list(itertools.product((-1, 0, 1), repeat=dim)), jnp.int32)
-    # jax-md's cell list wraps (mod) at the box edge; wrapped candidates are far and pruned below.
+    # jax-md's cell list wraps (mod) at the box edge; wrapped candidates are far and pruned.
     neighbour_cells = jnp.mod(own[:, None, :] + offsets[None], cps)
     hashes = jnp.sum(neighbour_cells * hash_mult, axis=-1)
     return ids[hashes].reshape(m, -1)
+
+
+def _compact(mask, cand, capacity, pad):
+    """Move the True entries of each row of ``mask`` to the front: ``(idx [M, capacity], count [M])``.
+
+    Why not cumsum + scatter (what jax-md does): on CPU the [M, C] scatter costs ~10 ns per
+    element and dominated the rebuild (34 ms of 40 at 24k particles). Instead each row's mask
+    is packed into 32-bit words, and slot k takes the position of the (k+1)-th set bit, found
+    by a popcount binary search — elementwise work on [M, capacity] plus one gather (1.9 ms).
+    Rows with more than ``capacity`` entries keep the first ``capacity``; count tells.
+    """
+    m, c = mask.shape
+    nw = -(-c // 32)
+    bits = jnp.pad(mask, ((0, 0), (0, nw * 32 - c))).reshape(m, nw, 32).astype(jnp.uint32)
+    words = jnp.sum(bits << jnp.arange(32, dtype=jnp.uint32), axis=2, dtype=jnp.uint32)  # [M, nw]
+    counts = jax.lax.population_count(words).astype(jnp.int32)
+    k = jnp.arange(capacity, dtype=jnp.int32)[None, :]
+    word_of = jnp.zeros((m, capacity), jnp.int32)  # word holding slot k
+    before = jnp.zeros((m, capacity), jnp.int32)  # set bits in the words before it
+    word = jnp.broadcast_to(words[:, :1], (m, capacity))
+    total = counts[:, :1]
+    for i in range(1, nw):
+        here = k >= total
+        word_of = jnp.where(here, i, word_of)
+        before = jnp.where(here, total, before)
+        word = jnp.where(here, words[:, i:i + 1], word)
+        total = total + counts[:, i:i + 1]
+    rank = (k - before).astype(jnp.uint32)
+    pos = jnp.zeros((m, capacity), jnp.uint32)  # largest q with popcount(bits below q) <= rank
+    for step in (16, 8, 4, 2, 1):
+        q = pos + step
+        below = word & ((jnp.uint32(1) << q) - jnp.uint32(1))
+        pos = jnp.where(jax.lax.population_count(below) <= rank, q, pos)
+    j = jnp.minimum(word_of * 32 + pos.astype(jnp.int32), c - 1)
+    out = jnp.take_along_axis(cand, j, axis=1)
+    return jnp.where(k < total, out, pad).astype(jnp.int32), total[:, 0]
 
 
 def _prune(sph_position, points, cand, cutoff, capacity, exclude_self=False):
@@ -77,16 +113,14 @@ def _prune(sph_position, points, cand, cutoff, capacity, exclude_self=False):
     Returns (idx [M, capacity], count [M]); count > capacity means overflow."""
     n, dim = sph_position.shape
     m = points.shape[0]
+    # Element gathers of each coordinate measured faster than row gathers of the cell
+    # list's position buffer (9.2 vs 11.3 ms at 24k particles, 2-core CPU).
     pos_pad = jnp.concatenate([sph_position, jnp.full((1, dim), 1e6, sph_position.dtype)])
     r2 = sum((points[:, d:d + 1] - pos_pad[cand, d]) ** 2 for d in range(dim))
     mask = (r2 < cutoff * cutoff) & (cand < n)
     if exclude_self:
         mask = mask & (cand != jnp.arange(m, dtype=cand.dtype)[:, None])
-    count = jnp.sum(mask, axis=1)
-    slot = jnp.where(mask, jnp.cumsum(mask, axis=1) - 1, capacity)
-    out = jnp.full((m, capacity + 1), n, jnp.int32)
-    out = out.at[jnp.arange(m)[:, None], jnp.minimum(slot, capacity)].set(cand.astype(jnp.int32))
-    return out[:, :capacity], count
+    return _compact(mask, cand, capacity, n)
 
 
 # ---- SPH–SPH ------------------------------------------------------------------
@@ -117,15 +151,33 @@ def occupancy(idx) -> int:
     return int(jnp.max(jnp.sum(idx < idx.shape[0], axis=1)))
 
 
-def allocate_sph(cfg, position, capacity: int | None = None, headroom: float = 1.1) -> SphNeighbors:
+def _cell_occupancy(search: _CellSearch, position) -> int:
+    """Largest number of particles in one cell of ``search``'s grid (host side)."""
+    pos = np.asarray(position, dtype=np.float64)
+    cps = np.asarray(search.cells_per_side)
+    own = np.mod(np.floor(pos / np.asarray(search.cell_size)).astype(np.int64), cps)
+    hashes = np.sum(own * np.cumprod(np.concatenate([[1], cps[:-1]])), axis=1)
+    return int(np.bincount(hashes).max()) if len(hashes) else 0
+
+
+def _allocate_cells(search: _CellSearch, position, cell_capacity: int | None):
+    cells = search.cell_fns.allocate(position)
+    if cell_capacity is not None and cell_capacity != cells.cell_capacity:
+        cells = search.cell_fns.allocate(position, extra_capacity=int(cell_capacity) - cells.cell_capacity)
+    return cells
+
+
+def allocate_sph(cfg, position, capacity: int | None = None, headroom: float = 1.1,
+                 cell_capacity: int | None = None) -> SphNeighbors:
     """Build the SPH–SPH list on the host.
 
     capacity: K; default ``cfg.nbr_capacity`` or ``ceil(headroom × current occupancy) + 2``.
-    Changing K recompiles the scene.
+    cell_capacity: particles per cell of the cell list; default jax-md's estimate (1.25 × the
+    current maximum). Changing either recompiles the scene.
     """
     search = _sph_search(cfg)
     position = jnp.asarray(position)
-    cells = search.cell_fns.allocate(position)
+    cells = _allocate_cells(search, position, cell_capacity)
     cand = _candidates(search, cells, position)
     _, count = _prune(position, position, cand, search.cutoff, cand.shape[1], exclude_self=True)
     occ = int(jnp.max(count))
@@ -134,6 +186,23 @@ def allocate_sph(cfg, position, capacity: int | None = None, headroom: float = 1
     capacity = max(int(capacity), occ, 1)
     idx, _ = _prune(position, position, cand, search.cutoff, capacity, exclude_self=True)
     return SphNeighbors(idx, cells, position, jnp.asarray(cells.did_buffer_overflow), jnp.zeros((), jnp.int32))
+
+
+def reallocate_sph(cfg, nbrs: SphNeighbors, position, seen_positions, growth: float = 1.15) -> SphNeighbors:
+    """After an overflow: a fresh list at ``position`` whose neighbour and cell capacities cover
+    every configuration in ``seen_positions`` (e.g. the chunk's start and its overflowed end)
+    with ``growth`` headroom, and strictly exceed the capacities that overflowed."""
+    search = _sph_search(cfg)
+    need_k, need_cell = nbrs.idx.shape[1] + 1, nbrs.cells.cell_capacity + 1
+    for pos in seen_positions:
+        pos = jnp.asarray(pos)
+        cells = _allocate_cells(search, pos, max(nbrs.cells.cell_capacity, _cell_occupancy(search, pos)))
+        cand = _candidates(search, cells, pos)
+        _, count = _prune(pos, pos, cand, search.cutoff, cand.shape[1], exclude_self=True)
+        need_k = max(need_k, int(jnp.max(count)))
+        need_cell = max(need_cell, _cell_occupancy(search, pos))
+    return allocate_sph(cfg, position, int(math.ceil(growth * need_k)),
+                        cell_capacity=int(math.ceil(growth * need_cell)))
 
 
 def update_sph(cfg, position, nbrs: SphNeighbors) -> SphNeighbors:

@@ -3,14 +3,25 @@
 ``make_rhs(cfg)`` runs in plain Python at trace time: a sub-model that is
 ``None``/off in ``cfg.physics`` is never traced, so it never reaches the
 compiled program (no ``lax.cond`` on config flags, no multiply-by-zero).
+
+Performance notes (2-core CPU, 20k particles, float32; docs/design.md §4):
+each per-particle scalar is gathered into its own [rows, K] array; rows are
+processed in blocks of ``ROW_BLOCK`` with ``lax.map`` so the [B, K] pair
+intermediates stay in cache (about 1.8× faster than one [N, K] pass, which
+streams ~15 materialised [N, K] arrays through memory); particle mass is
+uniform within a phase, so m_b is a select on the neighbour index instead of
+a gather.
 """
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 from . import boundaries, fluid
 from .eos import get_eos
 from .kernels import get_kernel
+
+ROW_BLOCK = 512  # rows per lax.map block in the pair loops
 
 
 def make_pressure(cfg):
@@ -33,6 +44,41 @@ def make_pressure(cfg):
     return pressure
 
 
+def phase_mass(cfg, mass):
+    """Per-phase particle masses (mass is uniform within a phase), in phase order."""
+    return tuple(mass[start] for start, _ in cfg.phases.values())
+
+
+def neighbour_mass(cfg, masses, idx):
+    """m_b for neighbour ids ``idx`` by phase range: a select, not a gather."""
+    bounds = [stop for _, stop in cfg.phases.values()]
+    m = masses[-1]
+    for stop, mp in zip(bounds[-2::-1], masses[-2::-1]):
+        m = jnp.where(idx < stop, mp, m)
+    return m
+
+
+def map_rows(fn, row_args, idx, block=ROW_BLOCK):
+    """Apply ``fn(row_args, idx_rows) -> tuple of [R]`` over row blocks with lax.map.
+
+    row_args: tuple of per-row arrays [R, ...]; idx: [R, K]. Full blocks go through lax.map,
+    the remainder rows through one direct call; outputs are concatenated back to [R].
+    """
+    r = idx.shape[0]
+    nb = r // block
+    if nb <= 1:
+        return fn(row_args, idx)
+    cut = nb * block
+    blocked = jax.lax.map(lambda a: fn(a[0], a[1]),
+                          (tuple(x[:cut].reshape((nb, block) + x.shape[1:]) for x in row_args),
+                           idx[:cut].reshape(nb, block, -1)))
+    blocked = tuple(o.reshape((cut,) + o.shape[2:]) for o in blocked)
+    if cut == r:
+        return blocked
+    tail = fn(tuple(x[cut:] for x in row_args), idx[cut:])
+    return tuple(jnp.concatenate([a, b]) for a, b in zip(blocked, tail))
+
+
 def make_rhs(cfg):
     """Return ``rhs(params, position, velocity, density, mass, idx) -> (acceleration [N,d], density_rate [N])``.
 
@@ -49,48 +95,53 @@ def make_rhs(cfg):
     def rhs(params, position, velocity, density, mass, idx):
         fp = params.fluid
         c0 = fp.eos.c0
-        p = pressure_fn(params, density)
-        vol = mass / density  # m/ρ̄
-        # One padded copy per scalar field; each is gathered into its own [R, K] array.
-        pos_cols = [fluid.pad(position[:, d], fluid.GHOST_DISTANCE) for d in range(dim)]
-        vel_cols = [fluid.pad(velocity[:, d]) for d in range(dim)]
-        vol_pad = fluid.pad(vol)
+        masses = phase_mass(cfg, mass)
+        p_rho2 = pressure_fn(params, density) / (density * density)
+        # One padded copy per scalar field; each is gathered into its own [B, K] array.
+        pos_cols = tuple(fluid.pad(position[:, d], fluid.GHOST_DISTANCE) for d in range(dim))
+        vel_cols = tuple(fluid.pad(velocity[:, d]) for d in range(dim))
         rho_pad = fluid.pad(density, 1.0)
-        m_pad = fluid.pad(mass)
-        p_rho2 = p / (density * density)
-        mp_pad = fluid.pad(mass * p_rho2)
+        prho_pad = fluid.pad(p_rho2)
 
-        # ---- fluid rows: continuity + momentum --------------------------------
-        idx_f = idx[:nf]
-        geom = fluid.pair_geometry(kernel, h, dim, position[:nf], pos_cols, idx_f)
-        dv = fluid.relative_velocity(velocity[:nf], vel_cols, idx_f, dim)
-        vol_b = vol_pad[idx_f]
-        rho_a = density[:nf]
-        drho_f, v_dot_x = fluid.continuity_rate(rho_a, vol_b, geom, dv)
-        need_rho_b = fm.artificial_viscosity or fm.viscosity or fm.density_diffusion
-        rho_b = rho_pad[idx_f] if need_rho_b else None
-        if fm.density_diffusion == "molteni":
-            drho_f = drho_f + fluid.density_diffusion_rate(rho_a, rho_b, vol_b, geom, h, c0, fp.delta)
+        def fluid_rows(rows, idx_rows):
+            """Eqs. 6–7 for a block of fluid rows: (acc_0, ..., acc_{d-1}, dρ̄/dt), each [B]."""
+            pos_a, vel_a, rho_a, prho_a = rows
+            geom = fluid.pair_geometry(kernel, h, dim, pos_a, pos_cols, idx_rows)
+            dv = fluid.relative_velocity(vel_a, vel_cols, idx_rows, dim)
+            rho_b = rho_pad[idx_rows]
+            m_b = neighbour_mass(cfg, masses, idx_rows)
+            vol_b = m_b / rho_b
+            drho, v_dot_x = fluid.continuity_rate(rho_a, vol_b, geom, dv)
+            factors = fluid.pair_factors(geom, rho_a, rho_b, h)
+            if fm.density_diffusion == "molteni":
+                drho = drho + fluid.density_diffusion_rate(rho_a, rho_b, vol_b, geom, factors, h, c0, fp.delta)
+            # Eq. 7: −Σ_b m_b (P_a/ρ̄_a² + P_b/ρ̄_b² + π_ab) ∇_a W_ab (+ viscous term)
+            coef = prho_a[:, None] + prho_pad[idx_rows]
+            if fm.artificial_viscosity:
+                coef = coef + fluid.artificial_viscosity(v_dot_x, factors, h, c0, fp.alpha, fp.beta)
+            coef = -m_b * coef * geom.grad
+            acc = [jnp.sum(coef * geom.dx[d], axis=1) for d in range(dim)]
+            if fm.viscosity is not None:
+                visc = m_b * fluid.laminar_viscosity_coefficient(fm.viscosity, geom, factors, rho_a, rho_b, fp.mu)
+                acc = [acc[d] + jnp.sum(visc * dv[d], axis=1) for d in range(dim)]
+            return tuple(acc) + (drho,)
 
-        m_b = m_pad[idx_f]
-        # −(P_a/ρ̄_a² + P_b/ρ̄_b²) m_b − m_b π_ab, multiplied by ∇W = x_ab F below (eq. 7)
-        coef = m_b * p_rho2[:nf, None] + mp_pad[idx_f]
-        if fm.artificial_viscosity:
-            coef = coef + m_b * fluid.artificial_viscosity(v_dot_x, geom.r2, rho_a, rho_b, h, c0, fp.alpha, fp.beta)
-        coef = -coef * geom.grad
-        acc = [jnp.sum(coef * geom.dx[d], axis=1) for d in range(dim)]
-        if fm.viscosity is not None:
-            visc = m_b * fluid.laminar_viscosity_coefficient(fm.viscosity, geom.r2, geom.grad, rho_a, rho_b, h, fp.mu)
-            acc = [acc[d] + jnp.sum(visc * dv[d], axis=1) for d in range(dim)]
-        acc_f = jnp.stack(acc, axis=1)
+        out = map_rows(fluid_rows, (position[:nf], velocity[:nf], density[:nf], p_rho2[:nf]), idx[:nf])
+        acc_f = jnp.stack(out[:dim], axis=1)
+        drho_f = out[dim]
         if cfg.physics.gravity:
             acc_f = acc_f + params.gravity
 
         if not has_walls:
             return acc_f, drho_f
 
-        # ---- wall rows: continuity only, their velocity is fixed at zero ----------
-        drho_w = boundaries.dynamic_wall_density_rate(cfg, kernel, position, density, pos_cols, vel_cols, vol_pad, idx)
+        def wall_rows(rows, idx_rows):
+            pos_a, rho_a = rows
+            m_b = neighbour_mass(cfg, masses, idx_rows)
+            return (boundaries.dynamic_wall_density_rate(kernel, h, dim, pos_a, rho_a, pos_cols, vel_cols,
+                                                         rho_pad, m_b, idx_rows),)
+
+        (drho_w,) = map_rows(wall_rows, (position[nf:], density[nf:]), idx[nf:])
         acc_w = jnp.zeros((n - nf, dim), acc_f.dtype)
         return jnp.concatenate([acc_f, acc_w]), jnp.concatenate([drho_f, drho_w])
 
