@@ -70,13 +70,14 @@ def mie_gruneisen_pressure(rho, e, p: MieGruneisenParams, s3_power: int = 3):
     eta = rho / p.rho0 - 1.0
     k = p.rho0 * p.c0 ** 2
     energy = (p.gamma0 + p.a * eta) * p.rho0 * e
-    # Evaluate the compression branch on max(η, 0) so its (unused) lane never
-    # divides by a vanishing denominator in tension: no NaN in value or gradient.
-    ec = jnp.maximum(eta, 0.0)
+    # Evaluate the compression branch on η clipped at 0 so its (unused) lane never divides by a
+    # vanishing denominator in tension: no NaN in value or gradient. jnp.where, not maximum: at
+    # η = 0 maximum would split the derivative between its arguments (half of c0²).
+    ec = jnp.where(eta > 0.0, eta, 0.0)
     num = k * ec * (1.0 + (1.0 - 0.5 * p.gamma0) * ec - 0.5 * p.a * ec ** 2)
     den = 1.0 - (p.s1 - 1.0) * ec - p.s2 * ec ** 2 / (ec + 1.0) - p.s3 * ec ** s3_power / (ec + 1.0) ** 2
     compression = num / den ** 2
-    return jnp.where(eta >= 0.0, compression, k * eta) + energy
+    return jnp.where(eta > 0.0, compression, k * eta) + energy
 
 
 class EquationOfState(NamedTuple):

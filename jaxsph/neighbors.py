@@ -108,6 +108,7 @@ def _compact(mask, cand, capacity, pad):
     return jnp.where(k < total, out, pad).astype(jnp.int32), total[:, 0]
 
 
+@functools.partial(jax.jit, static_argnames=("cutoff", "capacity", "exclude_self"))
 def _prune(sph_position, points, cand, cutoff, capacity, exclude_self=False):
     """Keep candidates closer than ``cutoff``, compacted into ``capacity`` slots (pad = N).
     Returns (idx [M, capacity], count [M]); count > capacity means overflow."""

@@ -1,0 +1,95 @@
+"""Shared test setup.
+
+Numerics tests run in float64: x64 is switched on here, at import, before any test module
+imports jax numerics (pytest imports conftest.py before it collects the test modules).
+
+The scene fixtures are session-scoped so that every test using a scene reuses one build, one
+neighbour allocation and one compiled rollout; compile time dominates the suite's run time.
+"""
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from jaxsph import scenes  # noqa: E402
+
+
+@pytest.fixture(scope="session")
+def hydrostatic_small():
+    """Hydrostatic tank at dx = 0.1 m (50 fluid + 96 wall particles), float64: (cfg, params, state)."""
+    return scenes.build("hydrostatic", dx=0.1, dtype="float64")
+
+
+@pytest.fixture(scope="session")
+def dam_break_small():
+    """Dam break, L = 1 m at dx = 0.1 L (200 fluid + 456 wall particles), float64: (cfg, params, state).
+    h = 1.25 dx and α = 0.05 are pinned: the overflow scenario of dam_break_runs (rows, then cells,
+    within 200 steps) was sized for them, whatever the scene's defaults become."""
+    return scenes.build("dam_break", dx=0.1, dtype="float64", h_factor=1.25, alpha=0.05)
+
+
+def jittered_block(seed=7):
+    """16 x 16 square lattice of spacing 0.05 m on [0.1, 0.9]² with uniform jitter ±0.01 m.
+    test_neighbors and test_fluid both use it with h = 0.06 m in a 1.5 m box, so the neighbour
+    allocation's eager ops compile once for both."""
+    i, j = np.meshgrid(np.arange(16), np.arange(16), indexing="ij")
+    pos = np.stack([0.1 + (i.ravel() + 0.5) * 0.05, 0.1 + (j.ravel() + 0.5) * 0.05], axis=1)
+    return pos + np.random.default_rng(seed).uniform(-0.01, 0.01, pos.shape)
+
+
+@pytest.fixture(scope="session")
+def dam_break_runs(dam_break_small):
+    """integrate.run of the dx = 0.1 dam break for 200 steps (8 frames of 25 steps, chunks of 2
+    frames), twice:
+
+    tight: from a list allocated at the initial occupancy (K = 20), too small once the column
+           collapses (the neighbour rows overflow, later the cell buffer);
+    ample: from a list with the capacities the tight run ended with (K and cells), rebuilt at the
+           initial positions by update_sph (jit-safe, fixed capacities); it needs no recompute.
+           Reusing those capacities reuses the tight run's compiled rollout.
+
+    Returns a dict: cfg, params, tight, ample (RunResults), state0 (prepared initial state),
+    nbrs0 (the ample list at t = 0)."""
+    from jaxsph import integrate, neighbors
+
+    cfg, params, state = dam_break_small
+    state0, nb_tight = integrate.prepare(cfg, params, state, capacity=1)  # raised to the occupancy
+    kw = dict(n_frames=8, steps_per_frame=25, frames_per_chunk=2, progress=False)
+    tight = integrate.run(cfg, params, state0, nbrs=nb_tight, **kw)
+    nbrs0 = neighbors.update_sph(cfg, state0.position, tight.nbrs)  # moved > skin/2: rebuilds
+    ample = integrate.run(cfg, params, state0, nbrs=nbrs0, **kw)
+    return dict(cfg=cfg, params=params, tight=tight, ample=ample, state0=state0, nbrs0=nbrs0, nb_tight=nb_tight)
+
+
+def save_kinetic(params, state):
+    """Per-frame output of the hydrostatic rollouts (module-level: a stable static argument)."""
+    import jax.numpy as jnp
+
+    from jaxsph import diagnostics
+
+    return {"kinetic_energy": diagnostics.kinetic_energy(state), "density": state.density,
+            "v_max": jnp.max(jnp.linalg.norm(state.velocity, axis=1))}
+
+
+HYDRO_FRAMES, HYDRO_SPF = 20, 30  # 600 steps, 0.81 s; no other test uses these static arguments
+
+
+@pytest.fixture(scope="session")
+def hydrostatic_rollouts(hydrostatic_small):
+    """Two integrate.rollout calls on the same hydrostatic cfg (dx = 0.1 m): the scene's params,
+    then params with α and μ changed. Returns (cfg, params, frames, frames with the changed params,
+    number of rollout traces the two calls caused)."""
+    from jaxsph import integrate
+    from jaxsph import params as P
+
+    cfg, params, state = hydrostatic_small
+    state, nbrs = integrate.prepare(cfg, params, state)
+    before = integrate.trace_count()
+    _, _, frames = integrate.rollout(cfg, params, state, nbrs, HYDRO_FRAMES, HYDRO_SPF, save_kinetic)
+    other = P.replace(P.replace(params, "fluid.alpha", 0.3), "fluid.mu", 0.05)
+    _, _, frames2 = integrate.rollout(cfg, other, state, nbrs, HYDRO_FRAMES, HYDRO_SPF, save_kinetic)
+    traces = integrate.trace_count() - before
+    to_np = lambda fr: {k: np.asarray(v) for k, v in fr.items()}  # noqa: E731
+    return cfg, params, to_np(frames), to_np(frames2), traces

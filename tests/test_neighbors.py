@@ -1,0 +1,205 @@
+"""Neighbour searches against brute force, the Verlet-skin rebuild rule, overflow detection and
+the host driver's overflow recovery.
+
+Reference for every pair set: an all-pairs numpy search (non-periodic distances), r < 2h + skin
+for SPH–SPH (self excluded) and r < 2h_c + skin for SPH-to-points.
+"""
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxsph import neighbors
+from jaxsph.config import Physics, SceneConfig
+
+from conftest import jittered_block
+
+BOX = 1.5
+H = 0.06  # cutoff 2h + 0.25h = 0.135 -> 11 cells per side
+H_C = 0.08  # point radius 2h_c + skin = 0.175
+N_LATTICE = 16  # 16 x 16 lattice at spacing 0.05 on [0.1, 0.9]^2
+
+
+def _cfg(n):
+    return SceneConfig(name="nbr", n_fluid=n, n_wall=0, dx=0.05, h=H, box=(BOX, BOX), h_c=H_C, n_points=1,
+                       physics=Physics(walls=None, gravity=False), dtype="float64")
+
+
+def brute_pairs(pos, radius):
+    pos = np.asarray(pos)
+    d2 = np.sum((pos[:, None, :] - pos[None, :, :]) ** 2, axis=-1)
+    i, j = np.nonzero((d2 < radius * radius) & ~np.eye(len(pos), dtype=bool))
+    return set(zip(i.tolist(), j.tolist()))
+
+
+def brute_point_pairs(points, pos, radius):
+    d2 = np.sum((np.asarray(points)[:, None, :] - np.asarray(pos)[None, :, :]) ** 2, axis=-1)
+    m, i = np.nonzero(d2 < radius * radius)
+    return set(zip(m.tolist(), i.tolist()))
+
+
+def list_pairs(idx, pad):
+    """(row, neighbour) pairs of a Dense list, padding excluded; also checks rows hold no duplicates."""
+    idx = np.asarray(idx)
+    rows, cols = np.nonzero(idx != pad)
+    pairs = list(zip(rows.tolist(), idx[rows, cols].tolist()))
+    assert len(pairs) == len(set(pairs)), "duplicate neighbour in a row"
+    return set(pairs)
+
+
+def lattice(n=N_LATTICE, spacing=0.05, x0=0.1):
+    i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+    return np.stack([x0 + (i.ravel() + 0.5) * spacing, x0 + (j.ravel() + 0.5) * spacing], axis=1)
+
+
+def cluster(n=31, centre=1.295, radius=0.02):
+    """n particles within 0.02 m of (1.295, 1.295), all in one search cell: every one of them has
+    n - 1 neighbours, and their cell holds n particles (jax-md sizes its cell buffer 1.25 n)."""
+    ang = np.linspace(0, 2 * np.pi, n - 1, endpoint=False)
+    return np.concatenate([[[centre, centre]], centre + radius * np.stack([np.cos(ang), np.sin(ang)], 1)])
+
+
+@functools.lru_cache(maxsize=None)
+def _jit_update(cfg):
+    return jax.jit(functools.partial(neighbors.update_sph, cfg))
+
+
+@pytest.fixture(scope="module")
+def jittered():
+    """The 16 x 16 lattice with uniform jitter of ±0.2 spacing, its config and its list."""
+    pos = jittered_block()
+    cfg = _cfg(len(pos))
+    return cfg, pos, neighbors.allocate_sph(cfg, jnp.asarray(pos))
+
+
+def test_sph_pairs_random_positions():
+    """225 uniform random positions over the box, including both box edges (jax-md's cell list
+    wraps at the edge: wrapped candidates must be pruned, none may be missing), plus the 31-particle
+    cluster (so that the list's shapes match the compressing-block test's and compile once)."""
+    rng = np.random.default_rng(3)
+    pos = rng.uniform(0.0, BOX, (225, 2))
+    pos[:10, 0] = rng.uniform(0.0, 0.02, 10)  # particles at the left edge ...
+    pos[10:20, 0] = rng.uniform(BOX - 0.02, BOX - 1e-9, 10)  # ... and the right edge (wrap-around cells)
+    near = np.linalg.norm(pos - 1.295, axis=1) < 0.3
+    pos[near, 0] -= 0.6  # keep the random particles out of the cluster's reach
+    pos = np.concatenate([pos, cluster()])
+    cfg = _cfg(len(pos))
+    nbrs = neighbors.allocate_sph(cfg, jnp.asarray(pos), capacity=1)  # K = occupancy (30, the cluster's)
+    ref = brute_pairs(pos, cfg.cutoff)
+    assert cfg.cutoff == pytest.approx(2 * H + 0.25 * H, rel=1e-15)
+    assert list_pairs(nbrs.idx, len(pos)) == ref
+    assert len([p for p in ref if p[0] < 225]) > 900  # ~4.5 neighbours per random particle: not trivial
+    assert not bool(neighbors.overflowed(nbrs))
+    assert neighbors.occupancy(nbrs.idx) == max(np.bincount([i for i, _ in ref], minlength=len(pos))) == 30
+
+
+def test_sph_pairs_jittered_lattice(jittered):
+    cfg, pos, nbrs = jittered
+    assert list_pairs(nbrs.idx, len(pos)) == brute_pairs(pos, cfg.cutoff)
+    assert not bool(neighbors.overflowed(nbrs))
+
+
+def test_point_pairs(jittered):
+    """SPH-to-points list: for random points, every SPH particle within 2h_c + skin, pad = N."""
+    cfg, pos, _ = jittered
+    rng = np.random.default_rng(11)
+    points = rng.uniform(0.0, BOX, (60, 2))
+    pn = neighbors.allocate_points(cfg, jnp.asarray(pos), jnp.asarray(points))
+    radius = 2 * H_C + cfg.verlet_skin
+    ref = brute_point_pairs(points, pos, radius)
+    assert list_pairs(pn.idx, len(pos)) == ref
+    assert len(ref) > 100
+    assert not bool(neighbors.overflowed(pn))
+    # moving the points by more than skin/2 rebuilds the list (jit-safe update) at the new positions
+    moved = np.clip(points + rng.uniform(-0.1, 0.1, points.shape), 0.0, BOX - 1e-9)
+    pn2 = jax.jit(functools.partial(neighbors.update_points, cfg))(jnp.asarray(pos), jnp.asarray(moved), pn)
+    assert list_pairs(pn2.idx, len(pos)) == brute_point_pairs(moved, pos, radius)
+
+
+def test_verlet_skin_rule(jittered):
+    """Verlet skin: a move of every particle by < skin/2 keeps the list (no rebuild) and it still
+    holds every pair within the kernel support 2h (relative moves < skin); a move by > skin/2 of
+    one particle rebuilds, and the rebuilt list is the brute-force one at the new positions."""
+    cfg, pos, nbrs = jittered
+    update = _jit_update(cfg)
+    skin = cfg.verlet_skin
+    rng = np.random.default_rng(5)
+    angle = rng.uniform(0, 2 * np.pi, len(pos))
+    small = pos + 0.45 * skin * np.stack([np.cos(angle), np.sin(angle)], 1)
+    kept = update(jnp.asarray(small), nbrs)
+    assert int(kept.rebuilds) == 0
+    np.testing.assert_array_equal(np.asarray(kept.idx), np.asarray(nbrs.idx))
+    assert brute_pairs(small, 2 * H) <= list_pairs(kept.idx, len(pos))
+
+    big = pos.copy()
+    big[37] += np.array([0.55 * skin, 0.0])
+    rebuilt = update(jnp.asarray(big), nbrs)
+    assert int(rebuilt.rebuilds) == 1
+    assert list_pairs(rebuilt.idx, len(pos)) == brute_pairs(big, cfg.cutoff)
+    assert not bool(neighbors.overflowed(rebuilt))
+    # a large random move: rebuild, still exact
+    far = np.clip(pos + rng.uniform(-0.05, 0.05, pos.shape), 0.0, BOX - 1e-9)
+    rebuilt2 = update(jnp.asarray(far), rebuilt)
+    assert int(rebuilt2.rebuilds) == 2
+    assert list_pairs(rebuilt2.idx, len(pos)) == brute_pairs(far, cfg.cutoff)
+
+
+@pytest.fixture(scope="module")
+def compressing_block():
+    """15 x 15 lattice (interior occupancy 20 at cutoff 2.7 spacings) plus the 31-particle cluster
+    in one far cell (occupancy 30), which sizes the cell buffer (31 x 1.25) above what the lattice
+    needs after a 0.8 compression: compressing the lattice then overflows the neighbour rows, not
+    the cells."""
+    rng = np.random.default_rng(9)
+    block = lattice(15) + rng.uniform(-1e-4, 1e-4, (225, 2))
+    pos = np.concatenate([block, cluster()])
+    cfg = _cfg(len(pos))
+    compressed = pos.copy()
+    compressed[:225] = 0.475 + 0.8 * (block - 0.475)
+    return cfg, pos, compressed
+
+
+def test_overflow_flag_when_block_compresses(compressing_block):
+    """Tight capacity K = current occupancy (30); compressing the block by 0.8 raises the lattice's
+    occupancy (brute force) above K: update_sph inside jit must set the overflow flag (no silent drop)."""
+    cfg, pos, compressed = compressing_block
+    nbrs = neighbors.allocate_sph(cfg, jnp.asarray(pos), capacity=1)  # raised to the occupancy
+    k = nbrs.idx.shape[1]
+    assert k == 30 and not bool(neighbors.overflowed(nbrs))
+    need = max(np.bincount([i for i, _ in brute_pairs(compressed, cfg.cutoff)]))
+    assert need > k
+    out = _jit_update(cfg)(jnp.asarray(compressed), nbrs)
+    assert bool(neighbors.overflowed(out))
+    assert not bool(out.cells.did_buffer_overflow)  # it is the row capacity that ran out
+
+
+# ---- host driver recovery ------------------------------------------------------------
+
+def test_run_recovers_from_overflow(dam_break_runs):
+    """integrate.run of 200 dam-break steps from K = the initial occupancy (20): the collapsing
+    column overflows the neighbour rows and, near the end, jax-md's cell buffer (sized from the
+    start positions); each overflowed chunk is recomputed with larger capacities and the run
+    completes. Reference: the same run started with the capacities the recovery ended with,
+    which never overflows. No pair is ever dropped, so the final states agree to 1e-12 relative
+    (only the order of exactly-zero padded terms in the pair sums differs).
+    (At the first commit the recovery grew K only, and run() recomputed this chunk forever.)"""
+    r = dam_break_runs
+    tight, ample = r["tight"], r["ample"]
+    k0 = r["nb_tight"].idx.shape[1]
+    assert k0 == neighbors.occupancy(r["nb_tight"].idx)  # tight: K = the initial occupancy
+    assert tight.recomputed_chunks >= 1
+    assert tight.nbrs.idx.shape[1] > k0
+    assert tight.nbrs.cells.cell_capacity > r["nb_tight"].cells.cell_capacity  # the cell buffer grew too
+    assert ample.recomputed_chunks == 0
+    assert int(r["nbrs0"].rebuilds) == int(tight.nbrs.rebuilds) + 1  # rebuilt at t = 0
+    assert list_pairs(r["nbrs0"].idx, r["cfg"].n_sph) == list_pairs(r["nb_tight"].idx, r["cfg"].n_sph)
+    assert int(tight.state.step) == int(ample.state.step) == 200
+    assert len(tight.frames["time"]) == 8
+    assert int(ample.nbrs.rebuilds) > int(r["nbrs0"].rebuilds)  # the list was rebuilt along the way
+    assert not bool(neighbors.overflowed(tight.nbrs)) and not bool(neighbors.overflowed(ample.nbrs))
+    for field in ("position", "velocity", "density"):
+        a, b = np.asarray(getattr(tight.state, field)), np.asarray(getattr(ample.state, field))
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12 * np.max(np.abs(b)), err_msg=field)
+    np.testing.assert_allclose(tight.frames["position"], ample.frames["position"], rtol=0, atol=1e-12)
