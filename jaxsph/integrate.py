@@ -183,9 +183,10 @@ class RunResult(NamedTuple):
     state: State
     nbrs: object
     frames: dict  # numpy arrays stacked over all frames
-    wall_s: float  # wall time of the stepping (all chunks, excluding the first compile)
-    compile_s: float  # wall time of the first chunk minus a steady chunk's estimate
+    wall_s: float  # wall time of the chunks that ran on an already compiled rollout
+    compile_s: float  # wall time of the chunks that compiled (the first, and the first after a reallocation)
     recomputed_chunks: int  # chunks redone after a neighbour-list overflow
+    timed_steps: int  # steps inside wall_s (throughput = particles × timed_steps / wall_s)
 
 
 MAX_RECOMPUTES = 20  # per run: each one recompiles, so more means the scene is ill-posed
@@ -200,7 +201,10 @@ def run(cfg, params, state, *, n_frames: int, steps_per_frame: int, frames_per_c
     is reallocated with more capacity from the chunk's start positions and the chunk is
     recomputed, so no pair is ever dropped), decodes error bits (raising
     :class:`SimulationError` naming the step, the particle and the field), and appends the
-    chunk's frames to ``writer`` (a :class:`jaxsph.io.FrameWriter`), which flushes.
+    chunk's frames to ``writer`` (a :class:`jaxsph.io.FrameWriter`), which flushes: entries of
+    ``save_fn`` over all N particles ([F, N, ...]) become frames, every other per-frame entry
+    (and ``diagnostics_fn(frames)``, if given) a time series. Chunks that compile are timed
+    apart (``compile_s``) from those on compiled code (``wall_s``, ``timed_steps``).
     """
     check_dt(cfg, params)
     if nbrs is None:
@@ -210,10 +214,12 @@ def run(cfg, params, state, *, n_frames: int, steps_per_frame: int, frames_per_c
     bar = tqdm(total=n_frames, desc=cfg.name, unit="frame", disable=not progress)
     chunks, done, recomputed = [], 0, 0
     wall = compile_s = 0.0
-    first = True
+    timed_steps = 0
+    compiled = set()  # (chunk length, capacities) already compiled
     while done < n_frames:
         n = min(frames_per_chunk, n_frames - done)
         start_state, start_nbrs = state, nbrs
+        key = (n, start_nbrs.idx.shape, start_nbrs.cells.cell_capacity)
         t0 = _time.perf_counter()
         new_state, new_nbrs, frames = rollout(cfg, params, start_state, start_nbrs, n, steps_per_frame, save_fn)
         overflow = bool(neighbors.overflowed(new_nbrs))
@@ -227,25 +233,29 @@ def run(cfg, params, state, *, n_frames: int, steps_per_frame: int, frames_per_c
             nbrs = neighbors.reallocate_sph(cfg, start_nbrs, start_state.position,
                                             [start_state.position, new_state.position])
             state = start_state
-            first = True  # the new capacity compiles anew
             continue
-        if first:
-            compile_s += elapsed
-            first = False
-        else:
+        if key in compiled:
             wall += elapsed
+            timed_steps += n * steps_per_frame
+        else:
+            compile_s += elapsed
+            compiled.add(key)
         state, nbrs = new_state, new_nbrs
         err = int(state.error)
         if err:
             raise SimulationError(diagnostics.describe_error(cfg, state))
         frames = jax.tree_util.tree_map(np.asarray, frames)
         if writer is not None:
-            writer.write_frames(frames["time"], {k: v for k, v in frames.items() if k != "time"})
+            fields = {k: v for k, v in frames.items() if v.ndim >= 2 and v.shape[1] == cfg.n_sph}
+            series = {k: v for k, v in frames.items() if k != "time" and k not in fields}
             if diagnostics_fn is not None:
-                writer.write_series(diagnostics_fn(frames))
+                series.update(diagnostics_fn(frames))
+            writer.write_frames(frames["time"], fields)
+            if series:
+                writer.write_series(series)
         chunks.append(frames)
         done += n
         bar.update(n)
     bar.close()
     all_frames = {k: np.concatenate([c[k] for c in chunks]) for k in chunks[0]} if chunks else {}
-    return RunResult(state, nbrs, all_frames, wall, compile_s, recomputed)
+    return RunResult(state, nbrs, all_frames, wall, compile_s, recomputed, timed_steps)

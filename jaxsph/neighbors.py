@@ -108,20 +108,31 @@ def _compact(mask, cand, capacity, pad):
     return jnp.where(k < total, out, pad).astype(jnp.int32), total[:, 0]
 
 
-@functools.partial(jax.jit, static_argnames=("cutoff", "capacity", "exclude_self"))
-def _prune(sph_position, points, cand, cutoff, capacity, exclude_self=False):
+def _prune(sph_position, points, cand, cutoff, capacity, self_ids=None):
     """Keep candidates closer than ``cutoff``, compacted into ``capacity`` slots (pad = N).
+    ``self_ids`` [M]: the SPH id of each point, excluded from its own row.
     Returns (idx [M, capacity], count [M]); count > capacity means overflow."""
     n, dim = sph_position.shape
-    m = points.shape[0]
     # Element gathers of each coordinate measured faster than row gathers of the cell
     # list's position buffer (9.2 vs 11.3 ms at 24k particles, 2-core CPU).
     pos_pad = jnp.concatenate([sph_position, jnp.full((1, dim), 1e6, sph_position.dtype)])
     r2 = sum((points[:, d:d + 1] - pos_pad[cand, d]) ** 2 for d in range(dim))
     mask = (r2 < cutoff * cutoff) & (cand < n)
-    if exclude_self:
-        mask = mask & (cand != jnp.arange(m, dtype=cand.dtype)[:, None])
+    if self_ids is not None:
+        mask = mask & (cand != self_ids[:, None])
     return _compact(mask, cand, capacity, n)
+
+
+@functools.partial(jax.jit, static_argnames=("search", "capacity", "exclude_self"))
+def _build(search: _CellSearch, cells, sph_position, points, capacity, exclude_self=False):
+    """(idx [M, capacity], count [M]) for every point. One pass over all rows: unlike the pair
+    loops, row blocks measured slower here (8.0 ms unblocked vs 10.2 ms in blocks of 4096)."""
+    own = jnp.arange(points.shape[0], dtype=jnp.int32) if exclude_self else None
+    return _prune(sph_position, points, _candidates(search, cells, points), search.cutoff, capacity, own)
+
+
+def _max_candidates(cfg, cells) -> int:
+    return 3 ** cfg.dim * cells.cell_capacity
 
 
 # ---- SPH–SPH ------------------------------------------------------------------
@@ -179,13 +190,12 @@ def allocate_sph(cfg, position, capacity: int | None = None, headroom: float = 1
     search = _sph_search(cfg)
     position = jnp.asarray(position)
     cells = _allocate_cells(search, position, cell_capacity)
-    cand = _candidates(search, cells, position)
-    _, count = _prune(position, position, cand, search.cutoff, cand.shape[1], exclude_self=True)
+    _, count = _build(search, cells, position, position, _max_candidates(cfg, cells), exclude_self=True)
     occ = int(jnp.max(count))
     if capacity is None:
         capacity = cfg.nbr_capacity or int(math.ceil(headroom * occ)) + 2
     capacity = max(int(capacity), occ, 1)
-    idx, _ = _prune(position, position, cand, search.cutoff, capacity, exclude_self=True)
+    idx, _ = _build(search, cells, position, position, capacity, exclude_self=True)
     return SphNeighbors(idx, cells, position, jnp.asarray(cells.did_buffer_overflow), jnp.zeros((), jnp.int32))
 
 
@@ -198,8 +208,7 @@ def reallocate_sph(cfg, nbrs: SphNeighbors, position, seen_positions, growth: fl
     for pos in seen_positions:
         pos = jnp.asarray(pos)
         cells = _allocate_cells(search, pos, max(nbrs.cells.cell_capacity, _cell_occupancy(search, pos)))
-        cand = _candidates(search, cells, pos)
-        _, count = _prune(pos, pos, cand, search.cutoff, cand.shape[1], exclude_self=True)
+        _, count = _build(search, cells, pos, pos, _max_candidates(cfg, cells), exclude_self=True)
         need_k = max(need_k, int(jnp.max(count)))
         need_cell = max(need_cell, _cell_occupancy(search, pos))
     return allocate_sph(cfg, position, int(math.ceil(growth * need_k)),
@@ -214,8 +223,7 @@ def update_sph(cfg, position, nbrs: SphNeighbors) -> SphNeighbors:
 
     def rebuild(_):
         cells = search.cell_fns.update(position, nbrs.cells)
-        idx, count = _prune(position, position, _candidates(search, cells, position), search.cutoff, capacity,
-                            exclude_self=True)
+        idx, count = _build(search, cells, position, position, capacity, exclude_self=True)
         overflow = nbrs.overflow | cells.did_buffer_overflow | jnp.any(count > capacity)
         return SphNeighbors(idx, cells, position, overflow, nbrs.rebuilds + 1)
 
@@ -260,13 +268,12 @@ def allocate_points(cfg, sph_position, points, capacity: int | None = None, head
     sph_position = jnp.asarray(sph_position)
     points = jnp.asarray(points, sph_position.dtype)
     cells = search.cell_fns.allocate(sph_position)
-    cand = _candidates(search, cells, points)
-    _, count = _prune(sph_position, points, cand, search.cutoff, cand.shape[1])
+    _, count = _build(search, cells, sph_position, points, _max_candidates(cfg, cells))
     occ = int(jnp.max(count)) if points.shape[0] else 0
     if capacity is None:
         capacity = cfg.point_capacity or int(math.ceil(headroom * occ)) + 2
     capacity = max(int(capacity), occ, 1)
-    idx, _ = _prune(sph_position, points, cand, search.cutoff, capacity)
+    idx, _ = _build(search, cells, sph_position, points, capacity)
     return PointNeighbors(idx, cells, sph_position, points, jnp.asarray(cells.did_buffer_overflow))
 
 
@@ -278,7 +285,7 @@ def update_points(cfg, sph_position, points, nbrs: PointNeighbors) -> PointNeigh
 
     def rebuild(_):
         cells = search.cell_fns.update(sph_position, nbrs.cells)
-        idx, count = _prune(sph_position, points, _candidates(search, cells, points), search.cutoff, capacity)
+        idx, count = _build(search, cells, sph_position, points, capacity)
         overflow = nbrs.overflow | cells.did_buffer_overflow | jnp.any(count > capacity)
         return PointNeighbors(idx, cells, sph_position, points, overflow)
 

@@ -6,9 +6,10 @@ compiled program (no ``lax.cond`` on config flags, no multiply-by-zero).
 
 Performance notes (2-core CPU, 20k particles, float32; docs/design.md §4):
 each per-particle scalar is gathered into its own [rows, K] array; rows are
-processed in blocks of ``ROW_BLOCK`` with ``lax.map`` so the [B, K] pair
-intermediates stay in cache (about 1.8× faster than one [N, K] pass, which
-streams ~15 materialised [N, K] arrays through memory); particle mass is
+processed in blocks of ``ROW_BLOCK`` with ``lax.map``. One [N, K] pass streams
+~15 materialised [N, K] arrays through memory; blocks of 512 rows stay in cache
+but are too small for XLA:CPU to split across threads; blocks of ~4096 rows do
+both (measured 16 / 8.3 / 6.6 ms at 20k fluid particles, K = 24); particle mass is
 uniform within a phase, so m_b is a select on the neighbour index instead of
 a gather.
 """
@@ -21,7 +22,7 @@ from . import boundaries, fluid
 from .eos import get_eos
 from .kernels import get_kernel
 
-ROW_BLOCK = 512  # rows per lax.map block in the pair loops
+ROW_BLOCK = 4096  # rows per lax.map block in the pair loops
 
 
 def make_pressure(cfg):
@@ -58,12 +59,13 @@ def neighbour_mass(cfg, masses, idx):
     return m
 
 
-def map_rows(fn, row_args, idx, block=ROW_BLOCK):
+def map_rows(fn, row_args, idx, block=None):
     """Apply ``fn(row_args, idx_rows) -> tuple of [R]`` over row blocks with lax.map.
 
     row_args: tuple of per-row arrays [R, ...]; idx: [R, K]. Full blocks go through lax.map,
     the remainder rows through one direct call; outputs are concatenated back to [R].
     """
+    block = ROW_BLOCK if block is None else block
     r = idx.shape[0]
     nb = r // block
     if nb <= 1:

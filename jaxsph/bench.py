@@ -1,0 +1,204 @@
+"""Dam-break throughput benchmark: one JSON line per size.
+
+For each size (number of FLUID particles n; dam_break dx = sqrt(2/n) in units of L, so
+5000 -> 0.02, 20000 -> 0.01, 80000 -> 0.005) the scene is built and prepared, then
+
+1. a first rollout chunk of ``steps`` steps runs from rest (T = 0 -> 1 by default, with
+   T = t sqrt(2g/L)); its wall time, compilation included, is ``compile_s``;
+2. a second, identical-length chunk continues from its result (T = 1 -> 2: the collapsing
+   column and the surge along the bed) and is timed as the steady state, ``wall_s``.
+
+``particle_steps_per_s`` = fluid particles × steps / wall_s. The split of a step:
+``forces_ms_per_step`` is the jitted right-hand side alone (``physics.make_rhs``) at the final
+state, averaged over ~20 calls; ``rebuild_ms`` is one forced neighbour-list rebuild
+(``neighbors.update_sph`` with the Verlet reference moved away), averaged. ``rebuilds`` counts
+the list rebuilds during the timed chunk.
+
+Run ``python scripts/bench.py --sizes 5000,20000,80000`` or ``jaxsph bench``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+
+DEFAULT_SIZES = "5000,20000"  # 80000 via --sizes: minutes on a CPU
+CASE = "dam_break"
+MAX_RETRIES = 3  # chunk recomputations after a neighbour-list overflow
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    parser.add_argument("--sizes", default=DEFAULT_SIZES,
+                        help=f"comma-separated fluid particle counts (default {DEFAULT_SIZES}; e.g. "
+                             "5000,20000,80000)")
+    parser.add_argument("--steps", type=int, default=None,
+                        help="steps per chunk (default: the steps covering one unit of T = t sqrt(2g/L), "
+                             "so the timed chunk covers T = 1..2)")
+    parser.add_argument("--dtype", default="float32", choices=("float32", "float64"))
+    parser.add_argument("--h-factors", default=None,
+                        help="comma-separated h/dx values to measure (default: the scene's, 1.5); "
+                             "e.g. 1.25,1.5 to compare the paper's h with the validated default")
+    parser.add_argument("--force-calls", type=int, default=20, help="calls averaged for forces_ms_per_step")
+    parser.add_argument("--rebuild-calls", type=int, default=10, help="calls averaged for rebuild_ms")
+    return parser
+
+
+def dx_for(n_fluid: int) -> float:
+    """dam_break spacing (units of L) giving about n_fluid fluid particles: (1/dx)(2/dx) = n."""
+    if n_fluid <= 0:
+        raise ValueError(f"size {n_fluid}: must be a positive particle count")
+    return math.sqrt(2.0 / n_fluid)
+
+
+def _save_time_only(params, state):
+    """Frames carry only "time" (added by rollout): no per-frame output cost in the benchmark."""
+    return {}
+
+
+def _block(tree):
+    import jax
+
+    return jax.block_until_ready(tree)
+
+
+def _chunk(cfg, params, state, nbrs, steps):
+    """One rollout chunk with the driver's overflow policy: on overflow, reallocate at the
+    chunk's start with capacities covering both ends and recompute (up to MAX_RETRIES times).
+    Returns (state, nbrs, seconds of the last attempt, attempts, overflowed, the list the last
+    attempt started from)."""
+    from . import integrate, neighbors
+
+    for attempt in range(MAX_RETRIES + 1):
+        t0 = time.perf_counter()
+        new_state, new_nbrs, _ = _block(integrate.rollout(cfg, params, state, nbrs, 1, steps, _save_time_only))
+        elapsed = time.perf_counter() - t0
+        if not bool(neighbors.overflowed(new_nbrs)):
+            return new_state, new_nbrs, elapsed, attempt + 1, False, nbrs
+        if attempt == MAX_RETRIES:
+            break
+        nbrs = neighbors.reallocate_sph(cfg, nbrs, state.position, [state.position, new_state.position])
+    return new_state, new_nbrs, elapsed, MAX_RETRIES + 1, True, nbrs
+
+
+def _mean_ms(fn, args, calls):
+    _block(fn(*args))  # compile + warm up
+    t0 = time.perf_counter()
+    for _ in range(calls):
+        _block(fn(*args))
+    return 1e3 * (time.perf_counter() - t0) / calls
+
+
+def measure(n_fluid: int, steps: int | None = None, dtype: str = "float32", force_calls: int = 20,
+            rebuild_calls: int = 10, h_factor: float | None = None) -> dict:
+    """Benchmark record for a dam break with about ``n_fluid`` fluid particles."""
+    import jax
+
+    from . import diagnostics, integrate, neighbors
+    from .physics import make_rhs
+    from .scenes import dam_break
+
+    dx = dx_for(n_fluid)
+    overrides = {} if h_factor is None else {"h_factor": h_factor}
+    cfg, params, state = dam_break.build(dx=dx, dtype=dtype, **overrides)
+    dt = float(params.dt)
+    ts = dam_break.time_scale(cfg)
+    if steps is None:
+        steps = max(1, int(round(ts / dt)))  # one unit of T per chunk
+    state, nbrs = integrate.prepare(cfg, params, state)
+    _block(state)
+
+    # 1: from rest, compile + run
+    state, nbrs, compile_s, tries1, over1, _ = _chunk(cfg, params, state, nbrs, steps)
+    t_start = float(state.time)
+    rebuilds0 = int(nbrs.rebuilds)
+    # 2: identical length, continuing: the steady state
+    start = state
+    state, nbrs, wall_s, tries2, over2, start_nbrs = _chunk(cfg, params, state, nbrs, steps)
+    if tries2 > 1 and not over2:
+        # The last attempt ran with a new capacity, so its time includes a compile: time it again.
+        t0 = time.perf_counter()
+        state, nbrs, _ = _block(integrate.rollout(cfg, params, start, start_nbrs, 1, steps, _save_time_only))
+        wall_s = time.perf_counter() - t0
+    # After a reallocation the counter restarts at 0.
+    rebuilds = int(nbrs.rebuilds) - rebuilds0 if tries2 == 1 else int(nbrs.rebuilds)
+
+    rhs = jax.jit(make_rhs(cfg))
+    forces_ms = _mean_ms(rhs, (params, state.position, state.velocity, state.density, state.mass, nbrs.idx),
+                         force_calls)
+    rebuild = jax.jit(lambda position, nb: neighbors.update_sph(cfg, position, nb._replace(
+        reference=nb.reference + 1e3)))
+    rebuild_ms = _mean_ms(rebuild, (state.position, nbrs), rebuild_calls)
+
+    record = {
+        "case": CASE,
+        "particles": cfg.n_fluid,
+        "total_particles": cfg.n_sph,
+        "steps": steps,
+        "wall_s": round(wall_s, 6),
+        "compile_s": round(compile_s, 6),
+        "particle_steps_per_s": cfg.n_fluid * steps / wall_s,
+        "step_ms": round(1e3 * wall_s / steps, 4),
+        "forces_ms_per_step": round(forces_ms, 4),
+        "rebuild_ms": round(rebuild_ms, 4),
+        "rebuilds": rebuilds,
+        "K": int(nbrs.idx.shape[1]),
+        "dtype": dtype,
+        "backend": jax.default_backend(),
+        "device": str(jax.devices()[0]),
+        "dx_over_L": dx,
+        "h_over_dx": cfg.h / cfg.dx,
+        "dt": dt,
+        "T_start": round(t_start / ts, 4),
+        "T_end": round(float(state.time) / ts, 4),
+        "chunk_attempts": [tries1, tries2],
+    }
+    if over1 or over2:
+        record["overflow"] = True  # still overflowing after MAX_RETRIES reallocations: timings suspect
+    if int(state.error):
+        record["error"] = diagnostics.describe_error(cfg, state)
+    return record
+
+
+def run(args, out=None) -> int:
+    """Run the sizes in ``args`` (from :func:`add_arguments`); print one JSON line each."""
+    import jax
+
+    out = out or sys.stdout
+    try:
+        sizes = [int(s) for s in str(args.sizes).replace(" ", "").split(",") if s]
+    except ValueError:
+        raise ValueError(f"--sizes {args.sizes!r}: expected comma-separated integers, e.g. 5000,20000") from None
+    if not sizes:
+        raise ValueError("--sizes: no sizes given")
+    for n in sizes:
+        dx_for(n)
+    if args.steps is not None and args.steps < 1:
+        raise ValueError(f"--steps {args.steps}: must be >= 1")
+    if args.dtype == "float64":
+        jax.config.update("jax_enable_x64", True)
+    h_factors = [None] if not getattr(args, "h_factors", None) else [float(v) for v in args.h_factors.split(",")]
+    status = 0
+    for n in sizes:
+        for hf in h_factors:
+            record = measure(n, args.steps, args.dtype, args.force_calls, args.rebuild_calls, hf)
+            print(json.dumps(record), file=out)
+            out.flush()
+            if "error" in record or record.get("overflow"):
+                status = 1
+    return status
+
+
+def main(argv=None) -> int:
+    parser = add_arguments(argparse.ArgumentParser(prog="bench", description=__doc__.splitlines()[0]))
+    args = parser.parse_args(argv)
+    try:
+        return run(args)
+    except ValueError as e:
+        print(f"bench: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

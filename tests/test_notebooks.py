@@ -1,0 +1,50 @@
+"""Execute every notebook in notebooks/ with small parameters; no cell may raise.
+
+A cell setting ``dx = 0.05`` and ``T_end = 0.5`` is injected after the cell tagged
+"parameters" (papermill's convention), and the notebook runs in a temporary working folder
+so its output files land there. The kernel is "python3": jupyter_client starts it with this
+interpreter (sys.executable) when the kernelspec's command is plain ``python``, so the kernel
+sees the same environment (jaxsph installed) as pytest.
+"""
+import sys
+from pathlib import Path
+
+import pytest
+
+nbformat = pytest.importorskip("nbformat")
+nbclient = pytest.importorskip("nbclient")
+pytest.importorskip("ipykernel")
+
+NOTEBOOKS = sorted((Path(__file__).resolve().parents[1] / "notebooks").glob("*.ipynb"))
+OVERRIDES = "dx = 0.05\nT_end = 0.5\n"
+CELL_TIMEOUT_S = 600
+
+
+def inject_parameters(nb, source: str = OVERRIDES):
+    """Insert a code cell with ``source`` after the cell tagged "parameters"; returns nb."""
+    tagged = [i for i, cell in enumerate(nb.cells) if "parameters" in cell.get("metadata", {}).get("tags", [])]
+    assert tagged, "notebook has no cell tagged 'parameters'"
+    cell = nbformat.v4.new_code_cell(source, metadata={"tags": ["injected-parameters"]})
+    nb.cells.insert(tagged[0] + 1, cell)
+    return nb
+
+
+def test_notebooks_found():
+    assert NOTEBOOKS, "no notebooks in notebooks/"
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
+def test_notebook_runs(path, tmp_path, monkeypatch):
+    nb = inject_parameters(nbformat.read(path, as_version=4))
+    nb.cells.append(nbformat.v4.new_code_cell("import sys; print(sys.prefix)"))
+    nbformat.validate(nb)
+    monkeypatch.setenv("MPLBACKEND", "Agg")
+    client = nbclient.NotebookClient(nb, timeout=CELL_TIMEOUT_S, kernel_name="python3",
+                                     resources={"metadata": {"path": str(tmp_path)}})
+    client.execute()  # raises CellExecutionError naming the failing cell
+    errors = [out for cell in nb.cells if cell.cell_type == "code" for out in cell.get("outputs", [])
+              if out.get("output_type") == "error"]
+    assert not errors, errors
+    # The kernel ran in this environment, and the notebook wrote its outputs into the working folder.
+    assert nb.cells[-1].outputs[0]["text"].strip() == sys.prefix
+    assert list(tmp_path.glob("*.h5")), f"no HDF5 output in {tmp_path}"
