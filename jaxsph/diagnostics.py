@@ -38,7 +38,10 @@ def describe_error(cfg, state) -> str:
     pos = np.asarray(state.position[p])
     vel = np.asarray(state.velocity[p])
     rho = float(state.density[p])
-    return (f"{cfg.name}: {', '.join(names) or 'error ' + str(code)} first at step {int(state.error_step)} "
+    bad = [name for name, v in (("position", pos), ("velocity", vel), ("density", np.asarray(rho)))
+           if not np.all(np.isfinite(v))]
+    fields = f" (non-finite: {', '.join(bad)})" if bad else ""
+    return (f"{cfg.name}: {', '.join(names) or 'error ' + str(code)}{fields} first at step {int(state.error_step)} "
             f"(t = {float(state.time):.6g} s at detection), particle {p} ({ph} #{local}): "
             f"position = {pos.tolist()}, velocity = {vel.tolist()}, density = {rho:.6g}; "
             f"box = {list(cfg.box)}")

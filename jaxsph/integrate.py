@@ -32,7 +32,7 @@ import numpy as np
 
 from . import boundaries, diagnostics, neighbors
 from .physics import make_rhs
-from .state import ERR_ESCAPED, ERR_NAN, ERR_NEIGHBOR_OVERFLOW, State
+from .state import ERR_ESCAPED, ERR_NAN, State
 
 # ---- stability bounds -----------------------------------------------------------
 
@@ -69,6 +69,23 @@ def check_dt(cfg, params, v_max: float = 0.0) -> None:
     for name, bound in stability_bounds(cfg, params, v_max).items():
         if dt > bound * (1 + 1e-9):
             raise ValueError(f"dt = {dt:.6g} s: above the stability bound {name} = {bound:.6g} s")
+
+
+def check_state(cfg, state) -> None:
+    """ValueError naming the field and particle if the initial state is non-finite or a particle
+    lies outside the neighbour-search box [0, box) (host side)."""
+    for name in ("position", "velocity", "density", "mass"):
+        v = np.asarray(getattr(state, name))
+        bad = ~np.isfinite(v) if v.ndim == 1 else ~np.all(np.isfinite(v), axis=1)
+        if bad.any():
+            i = int(np.argmax(bad))
+            raise ValueError(f"state.{name}[{i}] = {v[i].tolist()}: must be finite "
+                             f"({diagnostics.phase_of(cfg, i)[0]} particle)")
+    pos = np.asarray(state.position)
+    out = ~np.all((pos >= 0.0) & (pos < np.asarray(cfg.box)), axis=1)
+    if out.any():
+        i = int(np.argmax(out))
+        raise ValueError(f"state.position[{i}] = {pos[i].tolist()}: outside the box [0, {list(cfg.box)})")
 
 
 # ---- one step --------------------------------------------------------------------
@@ -207,6 +224,7 @@ def run(cfg, params, state, *, n_frames: int, steps_per_frame: int, frames_per_c
     apart (``compile_s``) from those on compiled code (``wall_s``, ``timed_steps``).
     """
     check_dt(cfg, params)
+    check_state(cfg, state)
     if nbrs is None:
         state, nbrs = prepare(cfg, params, state)
     from tqdm.auto import tqdm

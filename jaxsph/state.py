@@ -14,9 +14,9 @@ import jax.numpy as jnp
 # error bits carried in State.error (decoded by diagnostics.decode_error)
 ERR_NAN = 1  # a non-finite position, velocity or density
 ERR_ESCAPED = 2  # a particle left the neighbour-search box
-ERR_NEIGHBOR_OVERFLOW = 4  # a neighbour list ran out of capacity (the chunk is recomputed)
-ERROR_NAMES = {ERR_NAN: "non-finite value", ERR_ESCAPED: "particle left the box",
-               ERR_NEIGHBOR_OVERFLOW: "neighbour-list overflow"}
+# (neighbour-list overflow is carried by the list itself, neighbors.overflowed(nbrs), since the
+# driver must see it even when the state is otherwise fine: the chunk is then recomputed.)
+ERROR_NAMES = {ERR_NAN: "non-finite value", ERR_ESCAPED: "particle left the box"}
 
 
 class State(NamedTuple):

@@ -128,3 +128,16 @@ def test_check_dt_at_the_bound(hydrostatic_small):
     integrate.check_dt(cfg, params._replace(dt=params.dt * 0 + bound))
     _raises(lambda: integrate.check_dt(cfg, params._replace(dt=params.dt * 0 + 1.01 * bound)), "dt", "bound")
     _raises(lambda: integrate.check_dt(cfg, params._replace(dt=params.dt * 0 - 1.0)), "dt = -1", "> 0")
+
+
+def test_non_finite_or_outside_initial_state_is_refused():
+    """Bad initial state -> ValueError naming the field, the particle and the bound, before any step."""
+    import jax.numpy as jnp
+
+    cfg, params, state = scenes.build("hydrostatic", dx=0.05)
+    bad = state._replace(density=state.density.at[3].set(jnp.nan))
+    with pytest.raises(ValueError, match=r"state\.density\[3\] = nan: must be finite"):
+        integrate.run(cfg, params, bad, n_frames=1, steps_per_frame=1, progress=False)
+    out = state._replace(position=state.position.at[5, 0].set(-0.1))
+    with pytest.raises(ValueError, match=r"state\.position\[5\].*outside the box"):
+        integrate.run(cfg, params, out, n_frames=1, steps_per_frame=1, progress=False)
