@@ -116,16 +116,6 @@ def cmd_list(args, out=None) -> int:
 
 # ---- run ------------------------------------------------------------------------------
 
-def _is_particle_field(a, n_sph) -> bool:
-    a = np.asarray(a)
-    return a.ndim >= 2 and a.shape[1] == n_sph
-
-
-def series_of(frames: dict, n_sph: int) -> dict:
-    """Per-frame entries of ``frames`` that are not per-particle fields (scalars, small vectors)."""
-    return {k: np.asarray(v) for k, v in frames.items() if k != "time" and not _is_particle_field(v, n_sph)}
-
-
 def _run_plan(mod, cfg, params, overrides, n_frames=None):
     """Scene's (n_frames, steps_per_frame); overrides whose names match run_plan's keyword
     parameters (t_end, T_end, frame_dT, ...) are passed on. ``n_frames`` redistributes the same
@@ -201,7 +191,7 @@ def cmd_run(args, out=None) -> int:
     total_s = time.perf_counter() - t0
 
     png = path.with_suffix(".png")
-    fig = figure(cfg, res.frames, series_of(res.frames, cfg.n_sph), title=args.scene)
+    fig = figure(cfg, res.frames, integrate.split_frames(cfg, res.frames)[1], title=args.scene)
     plotting.savefig(fig, png)
 
     steps = n_frames * spf

@@ -209,6 +209,14 @@ class RunResult(NamedTuple):
 MAX_RECOMPUTES = 20  # per run: each one recompiles, so more means the scene is ill-posed
 
 
+def split_frames(cfg, frames: dict) -> tuple:
+    """(fields, series): entries over all N SPH particles ([F, N, ...]) and every other per-frame
+    entry except "time" (scalars, small vectors) — what a FrameWriter takes as frames / series."""
+    fields = {k: v for k, v in frames.items() if np.ndim(v) >= 2 and np.shape(v)[1] == cfg.n_sph}
+    series = {k: v for k, v in frames.items() if k != "time" and k not in fields}
+    return fields, series
+
+
 def run(cfg, params, state, *, n_frames: int, steps_per_frame: int, frames_per_chunk: int = 10,
         writer=None, save_fn: Callable = default_save, progress: bool = True, nbrs=None,
         diagnostics_fn: Callable | None = None) -> RunResult:
@@ -264,8 +272,7 @@ def run(cfg, params, state, *, n_frames: int, steps_per_frame: int, frames_per_c
             raise SimulationError(diagnostics.describe_error(cfg, state))
         frames = jax.tree_util.tree_map(np.asarray, frames)
         if writer is not None:
-            fields = {k: v for k, v in frames.items() if v.ndim >= 2 and v.shape[1] == cfg.n_sph}
-            series = {k: v for k, v in frames.items() if k != "time" and k not in fields}
+            fields, series = split_frames(cfg, frames)
             if diagnostics_fn is not None:
                 series.update(diagnostics_fn(frames))
             writer.write_frames(frames["time"], fields)

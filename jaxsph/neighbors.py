@@ -58,18 +58,25 @@ def _cell_search(box: tuple, radius: float, skin: float) -> _CellSearch:
                        tuple(float(c) for c in box_np / cells_per_side), cutoff, skin)
 
 
-def _candidates(search: _CellSearch, cells, points):
-    """SPH ids in the 3^d cells around each point: [M, 3^d × cell capacity] (empty slots = N)."""
-    m, dim = points.shape
+def _cell_hash(search: _CellSearch, points, offsets=None):
+    """jax-md's flat cell index of each point's cell [M] (or of its cells shifted by ``offsets``
+    [S, d] -> [M, S]); the grid wraps (mod) at the box edge, as jax-md's does."""
+    dim = points.shape[1]
     cps = jnp.asarray(search.cells_per_side, jnp.int32)
-    ids = cells.id_buffer.reshape(-1, cells.cell_capacity)  # [cells, cap]; row = jax-md's cell hash
     hash_mult = jnp.asarray([int(np.prod(search.cells_per_side[:d])) for d in range(dim)], jnp.int32)
     own = jnp.floor(points / jnp.asarray(search.cell_size, points.dtype)).astype(jnp.int32)
+    if offsets is not None:
+        own = own[:, None, :] + offsets[None]
+    return jnp.sum(jnp.mod(own, cps) * hash_mult, axis=-1)
+
+
+def _candidates(search: _CellSearch, cells, points):
+    """SPH ids in the 3^d cells around each point: [M, 3^d × cell capacity] (empty slots = N).
+    Candidates wrapped across the box edge are far and get pruned by distance."""
+    m, dim = points.shape
+    ids = cells.id_buffer.reshape(-1, cells.cell_capacity)  # [cells, cap]; row = jax-md's cell hash
     offsets = jnp.asarray(list(itertools.product((-1, 0, 1), repeat=dim)), jnp.int32)
-    # jax-md's cell list wraps (mod) at the box edge; wrapped candidates are far and pruned.
-    neighbour_cells = jnp.mod(own[:, None, :] + offsets[None], cps)
-    hashes = jnp.sum(neighbour_cells * hash_mult, axis=-1)
-    return ids[hashes].reshape(m, -1)
+    return ids[_cell_hash(search, points, offsets)].reshape(m, -1)
 
 
 def _compact(mask, cand, capacity, pad):
@@ -165,10 +172,7 @@ def occupancy(idx) -> int:
 
 def _cell_occupancy(search: _CellSearch, position) -> int:
     """Largest number of particles in one cell of ``search``'s grid (host side)."""
-    pos = np.asarray(position, dtype=np.float64)
-    cps = np.asarray(search.cells_per_side)
-    own = np.mod(np.floor(pos / np.asarray(search.cell_size)).astype(np.int64), cps)
-    hashes = np.sum(own * np.cumprod(np.concatenate([[1], cps[:-1]])), axis=1)
+    hashes = np.asarray(_cell_hash(search, jnp.asarray(position)))
     return int(np.bincount(hashes).max()) if len(hashes) else 0
 
 
@@ -207,10 +211,11 @@ def reallocate_sph(cfg, nbrs: SphNeighbors, position, seen_positions, growth: fl
     need_k, need_cell = nbrs.idx.shape[1] + 1, nbrs.cells.cell_capacity + 1
     for pos in seen_positions:
         pos = jnp.asarray(pos)
-        cells = _allocate_cells(search, pos, max(nbrs.cells.cell_capacity, _cell_occupancy(search, pos)))
+        cell_occ = _cell_occupancy(search, pos)
+        cells = _allocate_cells(search, pos, max(nbrs.cells.cell_capacity, cell_occ))
         _, count = _build(search, cells, pos, pos, _max_candidates(cfg, cells), exclude_self=True)
         need_k = max(need_k, int(jnp.max(count)))
-        need_cell = max(need_cell, _cell_occupancy(search, pos))
+        need_cell = max(need_cell, cell_occ)
     return allocate_sph(cfg, position, int(math.ceil(growth * need_k)),
                         cell_capacity=int(math.ceil(growth * need_cell)))
 

@@ -11,6 +11,7 @@ from importlib import resources
 import jax.numpy as jnp
 import numpy as np
 
+from .. import diagnostics
 from ._tank import G, build_tank
 
 DEFAULTS = dict(dx=0.02, L=1.0, tank_length=4.0, wall_height=3.0, lid=True, h_factor=1.5, c0_factor=10.0, eos="tait",
@@ -64,7 +65,7 @@ def make_save(cfg):
         p = pressure(params, state.density)
         return {"position": state.position, "velocity": state.velocity, "density": state.density,
                 "front_x": jnp.max(state.position[:nf, 0]), "top_y": jnp.max(state.position[:nf, 1]), "wall_p_max": jnp.max(p[nf:]),
-                "kinetic_energy": 0.5 * jnp.sum(state.mass[:nf] * jnp.sum(state.velocity[:nf] ** 2, 1))}
+                "kinetic_energy": diagnostics.kinetic_energy(state, slice(0, nf))}
 
     return save
 
