@@ -206,6 +206,21 @@ class SolidModel:
 
 
 @dataclass(frozen=True)
+class RigidModel:
+    """Rigid bodies of SPH particles (the paper's Type 2 abrasive, :mod:`jaxsph.rigid`).
+
+    solid_contact:      eq. 23 between each rigid SPH particle and the solid particles within d_ini of
+                        it (contact radius 0 at the particle; χ = ``params.rigid.penetration``). The
+                        candidates come from the SPH–SPH list (2h > d_ini). The contact point is the
+                        solid particle, so angular momentum is exact (as ``DemModel``'s "particle").
+    solid_friction_cap: cap eq. 23's tangential force at μ |F^n| (μ = ``params.rigid.friction``).
+    """
+
+    solid_contact: bool = True
+    solid_friction_cap: bool = False
+
+
+@dataclass(frozen=True)
 class Physics:
     """The physics a scene declares; a sub-model that is ``None`` never reaches the compiled program."""
 
@@ -215,8 +230,11 @@ class Physics:
     dem: Optional[DemModel] = None
     coupling: Optional[CouplingModel] = None
     solid: Optional[SolidModel] = None
+    rigid: Optional[RigidModel] = None
 
     def __post_init__(self):
+        if self.rigid is not None and not isinstance(self.rigid, RigidModel):
+            raise ValueError(f"physics.rigid: must be a RigidModel or None, got {type(self.rigid).__name__}")
         if self.solid is not None and not isinstance(self.solid, SolidModel):
             raise ValueError(f"physics.solid: must be a SolidModel or None, got {type(self.solid).__name__}")
         if self.dem is not None and not isinstance(self.dem, DemModel):
@@ -249,6 +267,8 @@ class SceneConfig:
     n_points: int = 0  # number of DEM particles (the point set queried at 2 h_c)
     n_solid: int = 0  # free solid SPH particles (after the walls)
     n_support: int = 0  # solid SPH particles with prescribed velocity (after the free solid)
+    n_rigid: int = 0  # SPH particles of rigid bodies (the last phase; physics.rigid)
+    n_bodies: int = 0  # rigid bodies they make up
     skin: float = 0.0  # Verlet skin [m]; 0 -> 0.25 h
     nbr_capacity: int = 0  # max SPH neighbours per particle K; 0 -> estimated at allocation
     point_capacity: int = 0  # max SPH particles within 2 h_c of a point; 0 -> estimated
@@ -273,7 +293,7 @@ class SceneConfig:
                 raise ValueError(f"box[{i}] = {b}: must be >= 3 x the search cutoff 2h + skin = {3 * self.cutoff}")
         if self.skin < 0:
             raise ValueError(f"skin = {self.skin}: must be >= 0")
-        for name in ("n_fluid", "n_wall", "n_points", "n_solid", "n_support", "nbr_capacity", "point_capacity"):
+        for name in ("n_fluid", "n_wall", "n_points", "n_solid", "n_support", "n_rigid", "n_bodies", "nbr_capacity", "point_capacity"):
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 0):
                 raise ValueError(f"{name} = {v!r}: must be an integer >= 0")
@@ -293,6 +313,21 @@ class SceneConfig:
                 # Fluid–solid pairs need the full stress of both sides in both directions (next step).
                 raise ValueError("fluid–solid scenes: not implemented yet (n_fluid + n_wall must be 0 with "
                                  "physics.solid)")
+        if (self.n_rigid > 0) != (self.physics.rigid is not None):
+            raise ValueError(f"n_rigid = {self.n_rigid} with physics.rigid = {self.physics.rigid!r}: rigid SPH "
+                             "particles and a RigidModel come together")
+        if self.physics.rigid is not None:
+            if not 1 <= self.n_bodies <= self.n_rigid:
+                raise ValueError(f"n_bodies = {self.n_bodies}: must be in [1, n_rigid = {self.n_rigid}]")
+            if self.dim != 2:
+                raise ValueError(f"dim = {self.dim}: rigid bodies are 2D in this release (dim must be 2)")
+            if self.n_fluid + self.n_wall > 0:
+                # Fluid–rigid pairs (pressure on the body, its density from continuity) come with the
+                # fluid–solid terms.
+                raise ValueError("fluid–rigid scenes: not implemented yet (n_fluid + n_wall must be 0 with "
+                                 "physics.rigid)")
+        elif self.n_bodies:
+            raise ValueError(f"n_bodies = {self.n_bodies} without physics.rigid")
         if self.physics.dem is not None:
             if self.n_points < 1:
                 raise ValueError(f"n_points = {self.n_points}: a scene with physics.dem needs >= 1 DEM particle")
@@ -318,7 +353,7 @@ class SceneConfig:
     # ---- derived, static -------------------------------------------------
     @property
     def n_sph(self) -> int:
-        return self.n_fluid + self.n_wall + self.n_solid + self.n_support
+        return self.n_fluid + self.n_wall + self.n_solid + self.n_support + self.n_rigid
 
     @property
     def n_solid_all(self) -> int:
@@ -341,6 +376,11 @@ class SceneConfig:
     def dem_solid_contact(self) -> bool:
         """Eq. 23 contacts between the DEM disks and the solid particles."""
         return self.physics.dem is not None and self.physics.solid is not None and self.physics.dem.solid_contact
+
+    @property
+    def rigid_solid_contact(self) -> bool:
+        """Eq. 23 contacts between the rigid bodies' SPH particles and the solid particles."""
+        return self.physics.rigid is not None and self.physics.solid is not None and self.physics.rigid.solid_contact
 
     @property
     def dem_skin(self) -> float:
@@ -370,7 +410,8 @@ class SceneConfig:
         """Phase name -> static (start, stop) in the SPH arrays; empty phases are left out."""
         s0 = self.n_fluid + self.n_wall
         out = {"fluid": self.fluid_range, "wall": self.wall_range, "solid": (s0, s0 + self.n_solid),
-               "support": (s0 + self.n_solid, s0 + self.n_solid_all)}
+               "support": (s0 + self.n_solid, s0 + self.n_solid_all),
+               "rigid": (s0 + self.n_solid_all, s0 + self.n_solid_all + self.n_rigid)}
         return {k: v for k, v in out.items() if v[1] > v[0]}
 
     @property

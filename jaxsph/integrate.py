@@ -30,7 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import boundaries, dem, diagnostics, neighbors, solid
+from . import boundaries, dem, diagnostics, neighbors, rigid, solid
 from .physics import make_rhs
 from .state import ERR_ESCAPED, ERR_NAN, State
 
@@ -69,7 +69,12 @@ def stability_bounds(cfg, params, v_max: float = 0.0, state=None) -> dict:
             v = max(v, float(np.max(np.linalg.norm(np.asarray(state.velocity[a:b]), axis=1))))
             if state.dem is not None:  # an abrasive's impact speed sets the solid's velocity scale
                 v = max(v, float(np.max(np.linalg.norm(np.asarray(state.dem.velocity), axis=1))))
+            if state.rigid is not None:  # the fastest point of a rigid body
+                v_j = rigid.particle_kinematics(state.rigid)[1]
+                v = max(v, float(np.max(np.linalg.norm(np.asarray(v_j), axis=1), initial=0.0)))
         out["solid acoustic CFL 0.2 h/(c_L+v_max)"] = SOLID_CFL * h / (c_l + v)
+    if cfg.rigid_solid_contact and params.rigid is None:
+        raise ValueError("params.rigid: a scene with rigid–solid contact needs RigidParams (jaxsph.params.rigid_params)")
     if cfg.n_fluid + cfg.n_wall:
         fp = params.fluid
         c0 = float(fp.eos.c0)
@@ -122,6 +127,15 @@ def check_state(cfg, state) -> None:
             raise ValueError(f"state.dem: the scene declares {cfg.n_dem} DEM disks (cfg.n_points); "
                              f"got {None if state.dem is None else state.dem.position.shape[0]}")
         dem.check_state(cfg, state.dem)
+    if cfg.physics.rigid is not None:
+        rigid.check_state(cfg, state.rigid)
+        a, b = cfg.phases["rigid"]
+        x_j, v_j = (np.asarray(x) for x in rigid.particle_kinematics(state.rigid))
+        for name, want, got in (("position", x_j, state.position), ("velocity", v_j, state.velocity)):
+            err = np.abs(np.asarray(got)[a:b] - want).max(initial=0.0)
+            if err > 1e-6 * max(1.0, np.abs(want).max(initial=0.0)):
+                raise ValueError(f"state.{name}[{a}:{b}]: the rigid phase's rows must follow their bodies "
+                                 f"(rigid.particle_kinematics; off by {err:.3g})")
     if cfg.physics.solid is not None:
         want = (cfg.n_solid_all, 4)
         if state.solid is None or tuple(state.solid.stress.shape) != want:
@@ -153,6 +167,8 @@ def make_step(cfg, member_axis=None):
     sm = cfg.physics.solid
     plastic = sm is not None and sm.plasticity is not None
     s0, s1 = cfg.solid_range
+    has_rigid = cfg.physics.rigid is not None
+    r0, r1 = cfg.phases.get("rigid", (0, 0))
 
     def step(params, state: State, nbrs):
         dt = params.dt
@@ -162,6 +178,18 @@ def make_step(cfg, member_axis=None):
         position = state.position + dt * v_half
         pred = state._replace(position=position, velocity=v_half + half * state.acceleration,
                               density=rho_half + half * state.density_rate)
+        if has_rigid:
+            # Rigid bodies: the same kick–drift–kick on (X, V) and (θ, ω); their particles are placed
+            # exactly on the moved body (x_j = X + R(θ) o_j), not drifted one by one.
+            rs = state.rigid
+            rv_half = rs.velocity + half * rs.acceleration
+            rw_half = rs.omega + half * rs.angular_acceleration
+            rs_pred = rs._replace(position=rs.position + dt * rv_half, angle=rs.angle + dt * rw_half,
+                                  velocity=rv_half + half * rs.acceleration,
+                                  omega=rw_half + half * rs.angular_acceleration)
+            x_j, v_j = rigid.particle_kinematics(rs_pred)
+            position = position.at[r0:r1].set(x_j)
+            pred = pred._replace(position=position, velocity=pred.velocity.at[r0:r1].set(v_j), rigid=rs_pred)
         dem_position = None
         if has_dem:
             d = state.dem
@@ -214,9 +242,18 @@ def make_step(cfg, member_axis=None):
                                       wall_spring=r.wall_spring, pair_spring=r.pair_spring,
                                       fluid_force=r.coupling_force, porosity=r.porosity,
                                       fluid_velocity=r.fluid_velocity)
+        new_rigid = None
+        if has_rigid:
+            rr = rates.rigid
+            new_rigid = rs_pred._replace(velocity=rv_half + half * rr.acceleration,
+                                         omega=rw_half + half * rr.angular_acceleration,
+                                         acceleration=rr.acceleration, angular_acceleration=rr.angular_acceleration,
+                                         contact_force=rr.contact_force)
+            velocity = velocity.at[r0:r1].set(rigid.particle_kinematics(new_rigid)[1])
         state = state._replace(position=position, velocity=velocity, density=density,
                                acceleration=rates.acceleration, density_rate=rates.density_rate,
-                               time=state.time + dt, step=state.step + 1, dem=new_dem, solid=new_solid)
+                               time=state.time + dt, step=state.step + 1, dem=new_dem, solid=new_solid,
+                               rigid=new_rigid)
         return _flag_errors(state, box), nbrs
 
     return step
@@ -256,6 +293,9 @@ def default_save(params, state: State) -> dict:
                    dem_angle=state.dem.angle, dem_omega=state.dem.omega)
     if state.solid is not None:
         out.update(solid_stress=state.solid.stress, solid_plastic_strain=state.solid.plastic_strain)
+    if state.rigid is not None:
+        out.update(rigid_position=state.rigid.position, rigid_velocity=state.rigid.velocity,
+                   rigid_angle=state.rigid.angle, rigid_omega=state.rigid.omega)
     return out
 
 
@@ -296,6 +336,10 @@ def evaluate_rates(cfg, params, state, nbrs):
     state = state._replace(acceleration=rates.acceleration, density_rate=rates.density_rate)
     if rates.solid is not None:
         state = state._replace(solid=state.solid._replace(stress_rate=rates.solid.stress_rate))
+    if rates.rigid is not None:
+        state = state._replace(rigid=state.rigid._replace(acceleration=rates.rigid.acceleration,
+                                                          angular_acceleration=rates.rigid.angular_acceleration,
+                                                          contact_force=rates.rigid.contact_force))
     if rates.dem is not None:
         # The spring histories stay as they are: evaluating rates is not a step.
         state = state._replace(dem=state.dem._replace(acceleration=rates.dem.acceleration,

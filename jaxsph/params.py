@@ -48,6 +48,25 @@ class DemParams(NamedTuple):
     penetration: jnp.ndarray = 0.0
 
 
+class RigidParams(NamedTuple):
+    """Solid contact of the rigid SPH bodies (Type 2 abrasive, eq. 23).
+
+    penetration penetration index χ in [0, 1) (0: no penetration allowed)
+    friction    μ of the tangential cap |F^t| <= μ |F^n| (used when RigidModel.solid_friction_cap)
+    """
+
+    penetration: jnp.ndarray
+    friction: jnp.ndarray
+
+
+def rigid_params(penetration=0.0, friction=0.3, dtype="float32") -> RigidParams:
+    if not 0.0 <= float(penetration) < 1.0:
+        raise ValueError(f"penetration = {penetration}: must be in [0, 1)")
+    if not float(friction) >= 0.0:
+        raise ValueError(f"friction = {friction}: must be >= 0")
+    return RigidParams(jnp.asarray(penetration, dtype), jnp.asarray(friction, dtype))
+
+
 class CouplingParams(NamedTuple):
     """Drag-law constants (eqs. 27–28). ρ_f and μ_f are the fluid's (params.fluid).
 
@@ -85,6 +104,7 @@ class Params(NamedTuple):
     dem: Optional[DemParams] = None
     coupling: Optional[CouplingParams] = None
     solid: Optional[SolidParams] = None
+    rigid: Optional[RigidParams] = None
 
 
 # ---- material sets -----------------------------------------------------------

@@ -20,7 +20,7 @@ import jax.numpy as jnp
 
 from typing import NamedTuple, Optional
 
-from . import boundaries, coupling, dem, fluid, neighbors, solid
+from . import boundaries, coupling, dem, fluid, neighbors, rigid, solid
 from .eos import get_eos
 from .kernels import get_kernel
 
@@ -106,11 +106,20 @@ class SolidRates(NamedTuple):
     heat_rate: jnp.ndarray  # artificial-viscosity heating ½ Σ_b m_b Π_ab v_ab·∇_a W_ab [S] (W/kg)
 
 
+class RigidRates(NamedTuple):
+    """Rigid bodies (Newton–Euler): accelerations and the eq. 23 force on each body."""
+
+    acceleration: jnp.ndarray  # [B, 2]
+    angular_acceleration: jnp.ndarray  # [B]
+    contact_force: jnp.ndarray  # [B, 2]
+
+
 class Rates(NamedTuple):
-    acceleration: jnp.ndarray  # SPH [N, d]
+    acceleration: jnp.ndarray  # SPH [N, d] (rows of rigid particles: 0, their bodies move them)
     density_rate: jnp.ndarray  # SPH [N]
     dem: Optional[DemRates] = None
     solid: Optional[SolidRates] = None
+    rigid: Optional[RigidRates] = None
 
 
 def make_sph_rhs(cfg, with_theta: bool = False):
@@ -256,7 +265,10 @@ def make_solid_rhs(cfg):
 
     def rhs(params, position, velocity, density, mass, stress, idx):
         sp = params.solid
-        masses = phase_mass(cfg, mass)
+        # Rigid abrasive particles are not part of the continuum: zero mass here takes them out of
+        # every solid pair sum (they touch the solid only through eq. 23, in make_rhs).
+        masses = tuple(jnp.zeros_like(m) if name == "rigid" else m
+                       for name, m in zip(cfg.phases, phase_mass(cfg, mass)))
         rho_s = density[s0:s1]
         p_s = pressure_fn(params, rho_s)
 
@@ -405,6 +417,27 @@ def make_rhs(cfg):
     porosity_fn = make_porosity(cfg)
     kernel = get_kernel(cfg.kernel)
 
+    def rigid_rhs(params, state, idx, acc):
+        """Eq. 23 between every rigid SPH particle j and the solid particles a within d_ini of it,
+        equal and opposite, reduced to each body's force and torque. The contact point is the solid
+        particle (penalty_contacts' "particle" form with the body's ω), so the pair's moment about
+        any origin vanishes and angular momentum is exact."""
+        rs = state.rigid
+        zero = jnp.zeros_like(rs.velocity)
+        if not cfg.rigid_solid_contact:
+            return acc, RigidRates(zero, jnp.zeros_like(rs.omega), zero)
+        r0, r1 = cfg.phases["rigid"]
+        rm, rp = ph.rigid, params.rigid
+        x_j, v_j = state.position[r0:r1], state.velocity[r0:r1]
+        pen = dem.penalty_contacts(params.dt, rp.penetration, cfg.dx, x_j, v_j, rs.omega[rs.body],
+                                   jnp.zeros((cfg.n_rigid,), x_j.dtype), state.position, state.velocity,
+                                   state.mass, idx[r0:r1], solid_range=cfg.solid_range,
+                                   friction=rp.friction if rm.solid_friction_cap else None,
+                                   contact_point="particle")
+        force, torque = rigid.body_loads(rs, x_j, pen.dem_force, pen.dem_torque, cfg.n_bodies)
+        acc = acc + pen.sph_force / state.mass[:, None]
+        return acc, RigidRates(force / rs.mass[:, None], torque / rs.inertia, force)
+
     def hold_supports(acc):
         """Support rows keep their prescribed velocity, whatever force (stress, gravity, eq. 23)
         acts on them: the support takes the load."""
@@ -429,14 +462,20 @@ def make_rhs(cfg):
             acc_parts.append(acc_s)
             drho_parts.append(drho_s)
             solid_rates = SolidRates(stress_rate, heat)
+        if cfg.n_rigid:  # the bodies move their particles; no SPH rate of their own
+            acc_parts.append(jnp.zeros((cfg.n_rigid, cfg.dim), state.position.dtype))
+            drho_parts.append(jnp.zeros((cfg.n_rigid,), state.density.dtype))
         if acc_parts:
             acc = acc_parts[0] if len(acc_parts) == 1 else jnp.concatenate(acc_parts)
             drho = drho_parts[0] if len(drho_parts) == 1 else jnp.concatenate(drho_parts)
         else:
             acc = jnp.zeros_like(state.position)
             drho = jnp.zeros_like(state.density)
+        rigid_rates = None
+        if ph.rigid is not None:
+            acc, rigid_rates = rigid_rhs(params, state, idx, acc)
         if ph.dem is None:
-            return Rates(hold_supports(acc), drho, None, solid_rates)
+            return Rates(hold_supports(acc), drho, None, solid_rates, rigid_rates)
         d = state.dem
         pair_idx = nbrs.dem.idx if cfg.dem_pair_contacts else None
         contact = dem.contact_forces(cfg, params, d, d.velocity, d.omega, pair_idx)
@@ -470,6 +509,7 @@ def make_rhs(cfg):
         if ph.gravity:
             dem_acc = dem_acc + params.gravity
         return Rates(hold_supports(acc), drho, DemRates(dem_acc, torque / d.inertia, contact.wall_spring,
-                                         contact.pair_spring, coupling_force, eps_i, u_f), solid_rates)
+                                         contact.pair_spring, coupling_force, eps_i, u_f), solid_rates,
+                     rigid_rates)
 
     return rhs

@@ -12,6 +12,8 @@ from typing import NamedTuple, Optional
 import jax.numpy as jnp
 import numpy as np
 
+from .rigid import RigidState
+
 # error bits carried in State.error (decoded by diagnostics.decode_error)
 ERR_NAN = 1  # a non-finite position, velocity or density
 ERR_ESCAPED = 2  # a particle left the neighbour-search box
@@ -122,6 +124,8 @@ class State(NamedTuple):
     error_particle []     int32, the particle that raised it (-1: none; N + i for DEM disk i)
     dem            DemState | None  the DEM disks of scenes that declare physics.dem
     solid          SolidState | None  stresses of the solid particles of scenes with physics.solid
+    rigid          RigidState | None  the rigid bodies of scenes with physics.rigid (their SPH
+                                      particles are the rows of phase "rigid")
     """
 
     position: jnp.ndarray
@@ -137,9 +141,10 @@ class State(NamedTuple):
     error_particle: jnp.ndarray
     dem: Optional[DemState] = None
     solid: Optional[SolidState] = None
+    rigid: Optional[RigidState] = None
 
 
-def make_state(position, velocity, density, mass, dtype="float32", dem=None, solid=None) -> State:
+def make_state(position, velocity, density, mass, dtype="float32", dem=None, solid=None, rigid=None) -> State:
     """State at t = 0 with zero rates (call :func:`jaxsph.integrate.prepare` to evaluate them)."""
     position = jnp.asarray(position, dtype).reshape(-1, 2 if dem is not None else np.shape(position)[-1])
     n, d = position.shape
@@ -157,6 +162,7 @@ def make_state(position, velocity, density, mass, dtype="float32", dem=None, sol
         error_particle=jnp.full((), -1, jnp.int32),
         dem=dem,
         solid=solid,
+        rigid=rigid,
     )
 
 

@@ -1,5 +1,6 @@
-"""Solid–abrasive penalty contact (eq. 23) in the abrasive_impact scene (Type 1: one DEM disk on
-OFHC copper, Johnson–Cook eq. 12, Mie–Grüneisen eq. 13), float64, the paper's dx = 0.06 mm.
+"""Solid–abrasive penalty contact (eq. 23) in the abrasive_impact scene on OFHC copper (Johnson–Cook
+eq. 12, Mie–Grüneisen eq. 13), float64, the paper's dx = 0.06 mm, with both abrasive models: Type 1
+(one DEM disk) and Type 2 (a rigid body of SPH particles).
 
 References: eq. 23 with χ = 0 (no solid particle inside the abrasive); the stability bounds of
 integrate.stability_bounds (the solid's acoustic CFL); the paper's Δt = 2e-9 s (Table 5); plastic
@@ -20,21 +21,39 @@ def run(**kw):
     return cfg, params, state, res
 
 
-@pytest.fixture(scope="session")
-def impact_cfl():
-    return run()
+MODELS = ("dem", "rigid")
 
 
-@pytest.fixture(scope="session")
-def impact_paper_dt():
-    return run(dt=2.0e-9)
+@pytest.fixture(scope="session", params=MODELS)
+def abrasive(request):
+    return request.param
+
+
+_RUNS = {}
+
+
+def cached_run(**kw):
+    key = tuple(sorted(kw.items()))
+    if key not in _RUNS:
+        _RUNS[key] = run(**kw)
+    return _RUNS[key]
+
+
+@pytest.fixture
+def impact_cfl(abrasive):
+    return cached_run(abrasive=abrasive)
+
+
+@pytest.fixture
+def impact_paper_dt(abrasive):
+    return cached_run(abrasive=abrasive, dt=2.0e-9)
 
 
 def test_runs_at_the_cfl_limit_and_at_the_papers_dt(impact_cfl, impact_paper_dt):
     for cfg, params, state, res in (impact_cfl, impact_paper_dt):
         assert np.all(np.isfinite(res.frames["position"][-1]))
         # the abrasive has been stopped and turned back by the copper
-        assert res.frames["dem_velocity"][-1][0, 1] > 0.0
+        assert res.frames["abrasive_velocity"][-1][1] > 0.0
     bound = min(integrate.stability_bounds(impact_cfl[0], impact_cfl[1], state=impact_cfl[2]).values())
     assert float(impact_cfl[1].dt) == pytest.approx(bound, rel=1e-6)
     assert float(impact_paper_dt[1].dt) == 2.0e-9 < bound
@@ -48,10 +67,30 @@ def test_dt_above_the_cfl_limit_is_refused(impact_cfl):
 
 
 def test_no_penetration_of_the_abrasive(impact_cfl, impact_paper_dt):
-    # χ = 0: the penalty keeps every solid particle outside R (it acts from R + d_ini on)
+    # eq. 23 (χ = 0.9 in the scene) keeps every solid particle outside the abrasive's surface R: Type 1
+    # acts from R + d_ini on, Type 2 from d_ini beyond its outer ring at R − d_ini/2
     for cfg, params, state, res in (impact_cfl, impact_paper_dt):
-        r = float(state.dem.radius[0])
-        assert res.frames["min_gap"].min() > 0.25 * cfg.dx, res.frames["min_gap"].min() / r
+        r = cfg.extra("radius")
+        assert res.frames["min_gap"].min() > 0.1 * cfg.dx, res.frames["min_gap"].min() / r
+
+
+def test_energy_is_conserved_with_the_artificial_viscosity_heat(impact_cfl):
+    # energy conservation: abrasive KE lost = target KE + elastic + plastic work + AV heat, within 5 %
+    cfg, params, state, res = impact_cfl
+    m = ai.impact_metrics(cfg, params, state, res.frames)
+    assert abs(m["balance_with_heat_end"] - 1.0) < 0.05, m
+
+
+def test_type1_and_type2_agree():
+    # the two abrasive models of one abrasive (the paper, sec. 4.3: "basically the same" plastic
+    # strain): crater depth and maximum plastic strain within 30 % of each other at 1.5 µs
+    m = {}
+    for model in MODELS:
+        cfg, params, state, res = cached_run(abrasive=model)
+        m[model] = ai.impact_metrics(cfg, params, state, res.frames)
+    for key in ("crater_depth", "max_plastic_strain"):
+        a, b = m["dem"][key], m["rigid"][key]
+        assert abs(b / a - 1.0) < 0.3, (key, a, b)
 
 
 def test_plastic_strain_is_non_decreasing_and_bounded(impact_cfl):

@@ -1,7 +1,13 @@
 """One rigid steel abrasive (d = 0.24 mm, 7800 kg/m³; the paper's Table 5) hitting the OFHC copper
 block of the paper's jet case (8.04 mm wide, 2.40 mm high, dx = d_ini = 0.06 mm) normally at
-170 m/s, without water — the Type 1 model: the abrasive is one DEM disk in the penalty contact of
-eq. 23 with the solid particles.
+170 m/s, without water, with either abrasive model of the paper (sec. 4.3):
+
+* ``abrasive="dem"`` (Type 1): one DEM disk in the penalty contact of eq. 23 with the solid
+  particles within R + d_ini of its centre;
+* ``abrasive="rigid"`` (Type 2): a rigid body of SPH particles on concentric rings (``rigid.py``),
+  each in the same eq. 23 contact with the solid particles within d_ini of it.
+
+Both carry the disk's mass ρ π R² and inertia ½ M R², so they hit with the same momentum and energy.
 
 Copper: Mie–Grüneisen eq. 13 (Table 2) with e = 0, G = 46.3 GPa, Johnson–Cook eq. 12 (isothermal)
 with radial return, Monaghan artificial viscosity and the artificial stress of Gray et al. (2001).
@@ -15,15 +21,16 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import params as P
-from .. import solid
-from ..config import DemModel, Physics, SceneConfig, SolidModel
+from .. import rigid, solid
+from ..config import DemModel, Physics, RigidModel, SceneConfig, SolidModel
 from ..eos import get_eos
 from ..state import make_dem_state, make_solid_state, make_state
 from ._geometry import lattice
 from ._overrides import merge_overrides
 from ._solid import time_plan
 
-DEFAULTS = dict(dx=0.06e-3, width=8.04e-3, height=2.40e-3, base_layers=3, diameter=0.24e-3, rho_abrasive=7800.0,
+ABRASIVES = ("dem", "rigid")
+DEFAULTS = dict(abrasive="dem", dx=0.06e-3, width=8.04e-3, height=2.40e-3, base_layers=3, diameter=0.24e-3, rho_abrasive=7800.0,
                 speed=170.0, h_factor=1.25, alpha=1.0, beta=1.0, as_epsilon=0.3, artificial_stress=True,
                 plastic=True, penetration=0.9, friction=0.3, friction_cap=True, contact_point="particle",
                 dtype="float32", dt=None, safety=1.0, t_end=4.0e-6, n_frames=40)
@@ -35,6 +42,10 @@ def _merge(overrides):
 
 def build(**overrides):
     o = _merge(overrides)
+    if o["abrasive"] not in ABRASIVES:
+        raise ValueError(f"abrasive = {o['abrasive']!r}: must be one of {ABRASIVES} (Type 1 DEM disk, Type 2 rigid "
+                         "SPH body)")
+    type2 = o["abrasive"] == "rigid"
     dx, r = o["dx"], 0.5 * o["diameter"]
     nx, ny = int(round(o["width"] / dx)), int(round(o["height"] / dx))
     x0 = 4 * dx
@@ -45,24 +56,43 @@ def build(**overrides):
     centre = (x0 + 0.5 * nx * dx, y_top + r + 1.5 * dx)  # just outside the contact range R + d_ini
     box = (2 * x0 + nx * dx, y_top + 12 * r)
     dtype = o["dtype"]
-    h_c = 0.5 * (r + dx) * 1.05  # 2 h_c >= R + d_ini: the SPH-to-disk search supplies the eq. 23 candidates
     model = SolidModel(eos="mie_gruneisen", plasticity="johnson_cook" if o["plastic"] else None,
                        artificial_stress=bool(o["artificial_stress"]))
-    dem_model = DemModel(walls=(), friction=False, solid_contact=True, solid_contact_point=o["contact_point"],
-                         solid_friction_cap=bool(o["friction_cap"]))
-    cfg = SceneConfig(name="abrasive_impact", n_fluid=0, n_wall=0, n_solid=len(block), n_support=len(base), dx=dx,
-                      h=o["h_factor"] * dx, box=box, h_c=h_c, n_points=1,
-                      physics=Physics(fluid=None, walls=None, gravity=False, solid=model, dem=dem_model),
-                      dtype=dtype, extras=(("y_top", y_top), ("t_end", o["t_end"]), ("n_frames", o["n_frames"])))
+    extras = (("y_top", y_top), ("t_end", o["t_end"]), ("n_frames", o["n_frames"]), ("radius", r),
+              ("abrasive", o["abrasive"]))
     sp = P.copper_params(alpha=o["alpha"], beta=o["beta"], as_epsilon=o["as_epsilon"], plastic=bool(o["plastic"]),
                          dtype=dtype)
-    dp = P.dem_params(k_n=1.0, penetration=o["penetration"], friction=o["friction"], dtype=dtype)
-    params = P.Params(fluid=None, gravity=jnp.zeros(2, dtype), dt=jnp.asarray(1.0, dtype), dem=dp, solid=sp)
     pos = np.concatenate([block, base])
     rho0 = float(sp.eos.rho0)
-    disk = make_dem_state(np.asarray(centre), r, o["rho_abrasive"], velocity=(0.0, -o["speed"]), dtype=dtype)
-    state = make_state(pos, 0.0, rho0, rho0 * dx * dx, dtype=dtype, dem=disk,
-                       solid=make_solid_state(len(pos), dtype))
+    n_sol = len(pos)
+    mass = np.full(n_sol, rho0 * dx * dx)
+    density = np.full(n_sol, rho0)
+    velocity = np.zeros((n_sol, 2))
+    common = dict(name="abrasive_impact", n_fluid=0, n_wall=0, n_solid=len(block), n_support=len(base), dx=dx,
+                  h=o["h_factor"] * dx, box=box, dtype=dtype, extras=extras)
+    params = P.Params(fluid=None, gravity=jnp.zeros(2, dtype), dt=jnp.asarray(1.0, dtype), solid=sp)
+    v0 = (0.0, -o["speed"])
+    if type2:
+        body, m_j = rigid.make_rigid_disk(centre, r, dx, o["rho_abrasive"], velocity=v0, dtype=dtype)
+        x_j, v_j = (np.asarray(a) for a in rigid.particle_kinematics(body))
+        cfg = SceneConfig(**common, n_rigid=len(x_j), n_bodies=1,
+                          physics=Physics(fluid=None, walls=None, gravity=False, solid=model,
+                                          rigid=RigidModel(solid_friction_cap=bool(o["friction_cap"]))))
+        params = params._replace(rigid=P.rigid_params(o["penetration"], o["friction"], dtype=dtype))
+        state = make_state(np.concatenate([pos, x_j]), np.concatenate([velocity, v_j]),
+                           np.concatenate([density, np.full(len(x_j), o["rho_abrasive"])]),
+                           np.concatenate([mass, np.full(len(x_j), m_j)]), dtype=dtype,
+                           solid=make_solid_state(n_sol, dtype), rigid=body)
+    else:
+        h_c = 0.5 * (r + dx) * 1.05  # 2 h_c >= R + d_ini: the SPH-to-disk search supplies the eq. 23 candidates
+        dem_model = DemModel(walls=(), friction=False, solid_contact=True, solid_contact_point=o["contact_point"],
+                             solid_friction_cap=bool(o["friction_cap"]))
+        cfg = SceneConfig(**common, h_c=h_c, n_points=1,
+                          physics=Physics(fluid=None, walls=None, gravity=False, solid=model, dem=dem_model))
+        params = params._replace(dem=P.dem_params(k_n=1.0, penetration=o["penetration"], friction=o["friction"],
+                                                  dtype=dtype))
+        disk = make_dem_state(np.asarray(centre), r, o["rho_abrasive"], velocity=v0, dtype=dtype)
+        state = make_state(pos, velocity, density, mass, dtype=dtype, dem=disk, solid=make_solid_state(n_sol, dtype))
     from .. import integrate
 
     dt = integrate.stable_dt(cfg, params, safety=o["safety"], state=state) if o["dt"] is None else o["dt"]
@@ -92,24 +122,34 @@ def volumetric_energy(cfg, params, density):
 _SAVES = {}
 
 
+def abrasive_motion(state):
+    """(centre [2], velocity [2], kinetic energy incl. rotation) of the abrasive, either model."""
+    if state.rigid is not None:
+        rs = state.rigid
+        return rs.position[0], rs.velocity[0], rigid.kinetic_energy(rs)
+    d = state.dem
+    ke = jnp.sum(0.5 * d.mass * jnp.sum(d.velocity ** 2, axis=1) + 0.5 * d.inertia * d.omega ** 2)
+    return d.position[0], d.velocity[0], ke
+
+
 def make_save(cfg):
     s0, s1 = cfg.solid_range
 
     def save(params, state):
         m = state.mass[s0:s1]
         rho = state.density[s0:s1]
-        so, d = state.solid, state.dem
+        so = state.solid
         g = params.solid.shear_modulus
         ke_target = 0.5 * jnp.sum(m * jnp.sum(state.velocity[s0:s1] ** 2, axis=1))
-        ke_abrasive = jnp.sum(0.5 * d.mass * jnp.sum(d.velocity ** 2, axis=1) + 0.5 * d.inertia * d.omega ** 2)
+        centre, v_abr, ke_abrasive = abrasive_motion(state)
         elastic = jnp.sum(m / rho * solid.elastic_energy_density(so.stress, g)) + \
             jnp.sum(m * volumetric_energy(cfg, params, rho))
         plastic = jnp.sum(m * so.plastic_work)
         heat = jnp.sum(m * so.heat)
-        gap = jnp.min(jnp.linalg.norm(state.position[s0:s1] - d.position[0], axis=1)) - d.radius[0]
+        gap = jnp.min(jnp.linalg.norm(state.position[s0:s1] - centre, axis=1)) - cfg.extra("radius")
         return {"position": state.position, "velocity": state.velocity, "density": state.density,
                 "plastic_strain": so.plastic_strain,
-                "dem_position": d.position, "dem_velocity": d.velocity,
+                "abrasive_position": centre, "abrasive_velocity": v_abr,
                 "ke_abrasive": ke_abrasive, "ke_target": ke_target, "elastic_energy": elastic,
                 "plastic_work": plastic, "av_heat": heat, "min_gap": gap}
 
@@ -118,7 +158,7 @@ def make_save(cfg):
 
 def impact_metrics(cfg, params, state0, frames):
     """Energy balance, penetration, crater depth and maximum plastic strain of a run."""
-    ke0 = float(0.5 * np.asarray(state0.dem.mass)[0] * np.sum(np.asarray(state0.dem.velocity)[0] ** 2))
+    ke0 = float(abrasive_motion(state0)[2])
     lost = ke0 - frames["ke_abrasive"]
     stored = frames["ke_target"] + frames["elastic_energy"] + frames["plastic_work"]
     with_heat = stored + frames["av_heat"]
@@ -128,7 +168,7 @@ def impact_metrics(cfg, params, state0, frames):
     top = np.nonzero(np.abs(pos0[s0:s0 + cfg.n_solid, 1] - cfg.extra("y_top")) < 0.25 * cfg.dx)[0]
     y_end = frames["position"][-1][s0 + top, 1]
     crater = float(cfg.extra("y_top") - y_end.min())
-    r = float(np.asarray(state0.dem.radius)[0])
+    r = cfg.extra("radius")
     jc = params.solid.johnson_cook
     eps_max = float(frames["plastic_strain"][-1].max())
     return dict(ke0=ke0, lost_end=float(lost[-1]), stored_end=float(stored[-1]),
@@ -136,7 +176,7 @@ def impact_metrics(cfg, params, state0, frames):
                 balance_with_heat_end=float(with_heat[-1] / lost[-1]), av_heat_end=float(frames["av_heat"][-1]),
                 min_gap_over_R=float(frames["min_gap"].min() / r), crater_depth=crater,
                 max_plastic_strain=eps_max,
-                rebound_speed=float(np.linalg.norm(frames["dem_velocity"][-1][0])),
+                rebound_speed=float(np.linalg.norm(frames["abrasive_velocity"][-1])),
                 flow_stress=(float(solid.johnson_cook_yield(0.5 * eps_max, 0.0, jc)) if jc is not None else float("nan")))
 
 
@@ -148,28 +188,37 @@ def crater_estimate(ke, flow_stress, radius):
 
 
 def validate(size="ci", dtype="float32"):
-    """Metrics for `jaxsph validate abrasive_impact` (Type 1 DEM abrasive; CI = the paper's dx)."""
+    """Metrics for `jaxsph validate abrasive_impact`, both abrasive models (CI = the paper's dx)."""
     from .. import integrate
     from ._validate import metric
 
-    cfg, params, state = build(dtype=dtype, dx=0.06e-3 if size == "ci" else 0.03e-3)
-    n_frames, spf = run_plan(cfg, params)
-    res = integrate.run(cfg, params, state, n_frames=n_frames, steps_per_frame=spf, save_fn=make_save(cfg),
-                        progress=False)
-    m = impact_metrics(cfg, params, state, res.frames)
-    common = dict(particles=cfg.n_sph, steps=n_frames * spf, wall_s=res.wall_s + res.compile_s)
-    est = crater_estimate(m["lost_end"], m["flow_stress"], float(state.dem.radius[0]))
-    return [
-        metric("abrasive_impact", "energy_balance_with_av_heat", m["balance_with_heat_end"], 1.0, 0.05, **common,
-               source="energy conservation: abrasive KE lost = target KE + elastic + plastic work + artificial-"
-                      "viscosity heat"),
-        metric("abrasive_impact", "energy_stored_over_abrasive_energy_lost", m["balance_end"], 1.0, 0.05, **common,
-               source="the issue's balance: abrasive KE lost = target KE + elastic + plastic work (AV heat not "
-                      "counted)", av_heat_over_lost=m["av_heat_end"] / m["lost_end"]),
-        metric("abrasive_impact", "min_gap_particle_to_abrasive_surface_over_R", m["min_gap_over_R"], 0.0, 0.0,
-               passed=bool(m["min_gap_over_R"] > 0.0), rel_error=max(-m["min_gap_over_R"], 0.0), **common,
-               source="eq. 23 (χ = params.dem.penetration): no solid particle inside the abrasive"),
-        metric("abrasive_impact", "crater_depth_m", m["crater_depth"], est, 1.0, **common,
-               source="order of magnitude: KE ≈ σ_flow × displaced area of a circular segment",
-               max_plastic_strain=m["max_plastic_strain"], rebound_speed=m["rebound_speed"]),
-    ]
+    out, summary = [], {}
+    for model in ABRASIVES:
+        case = f"abrasive_impact[{model}]"
+        cfg, params, state = build(abrasive=model, dtype=dtype, dx=0.06e-3 if size == "ci" else 0.03e-3)
+        n_frames, spf = run_plan(cfg, params)
+        res = integrate.run(cfg, params, state, n_frames=n_frames, steps_per_frame=spf, save_fn=make_save(cfg),
+                            progress=False)
+        m = summary[model] = impact_metrics(cfg, params, state, res.frames)
+        common = dict(particles=cfg.n_sph, steps=n_frames * spf, wall_s=res.wall_s + res.compile_s)
+        est = crater_estimate(m["lost_end"], m["flow_stress"], cfg.extra("radius"))
+        out += [
+            metric(case, "energy_balance_with_av_heat", m["balance_with_heat_end"], 1.0, 0.05, **common,
+                   source="energy conservation: abrasive KE lost = target KE + elastic + plastic work + artificial-"
+                          "viscosity heat"),
+            metric(case, "energy_stored_over_abrasive_energy_lost", m["balance_end"], 1.0, 0.05, **common,
+                   source="the issue's balance: abrasive KE lost = target KE + elastic + plastic work (AV heat not "
+                          "counted)", av_heat_over_lost=m["av_heat_end"] / m["lost_end"]),
+            metric(case, "min_gap_particle_to_abrasive_surface_over_R", m["min_gap_over_R"], 0.0, 0.0,
+                   passed=bool(m["min_gap_over_R"] > 0.0), rel_error=max(-m["min_gap_over_R"], 0.0), **common,
+                   source="eq. 23: no solid particle inside the abrasive"),
+            metric(case, "crater_depth_m", m["crater_depth"], est, 1.0, **common,
+                   source="order of magnitude: KE ≈ σ_flow × displaced area of a circular segment",
+                   max_plastic_strain=m["max_plastic_strain"], rebound_speed=m["rebound_speed"]),
+        ]
+    a, b = summary["dem"], summary["rigid"]
+    for key in ("crater_depth", "max_plastic_strain"):
+        out.append(metric("abrasive_impact[rigid vs dem]", f"{key}_type2_over_type1", b[key] / a[key], 1.0, 0.3,
+                          particles=0, steps=0, wall_s=0.0,
+                          source="the paper, sec. 4.3: both abrasive models give basically the same plastic strain"))
+    return out
