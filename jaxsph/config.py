@@ -309,10 +309,9 @@ class SceneConfig:
                 raise ValueError("n_solid + n_support = 0: a scene with physics.solid needs solid particles")
             if self.dim != 2:
                 raise ValueError(f"dim = {self.dim}: the solid is 2D plane strain in this release (dim must be 2)")
-            if self.n_fluid + self.n_wall > 0:
-                # Fluid–solid pairs need the full stress of both sides in both directions (next step).
-                raise ValueError("fluid–solid scenes: not implemented yet (n_fluid + n_wall must be 0 with "
-                                 "physics.solid)")
+            if self.physics.coupling is not None:
+                raise ValueError("physics.coupling with physics.solid: coupled SPH–DEM scenes with a solid are not "
+                                 "implemented yet")
         if (self.n_rigid > 0) != (self.physics.rigid is not None):
             raise ValueError(f"n_rigid = {self.n_rigid} with physics.rigid = {self.physics.rigid!r}: rigid SPH "
                              "particles and a RigidModel come together")

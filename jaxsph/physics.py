@@ -55,6 +55,16 @@ def phase_mass(cfg, mass):
     return tuple(mass[start] for start, _ in cfg.phases.values())
 
 
+def masses_of_phases(cfg, masses, keep):
+    """Per-phase masses with every phase not in ``keep`` set to 0: its particles then drop out of
+    every pair sum of the rows that use them (each pair term carries m_b)."""
+    return tuple(m if name in keep else jnp.zeros_like(m) for name, m in zip(cfg.phases, masses))
+
+
+FLUID_PHASES = ("fluid", "wall")
+SOLID_PHASES = ("solid", "support")
+
+
 def neighbour_mass(cfg, masses, idx):
     """m_b for neighbour ids ``idx`` by phase range: a select, not a gather."""
     bounds = [stop for _, stop in cfg.phases.values()]
@@ -146,7 +156,8 @@ def make_sph_rhs(cfg, with_theta: bool = False):
         fp = params.fluid
         c0 = fp.eos.c0
         if uniform_mass:
-            masses = phase_mass(cfg, mass)
+            # solid and rigid neighbours act on the fluid through make_interface_rhs only
+            masses = masses_of_phases(cfg, phase_mass(cfg, mass), FLUID_PHASES)
             mass_of = lambda ids: neighbour_mass(cfg, masses, ids)  # noqa: E731
         else:
             mass_pad = fluid.pad(mass)
@@ -265,10 +276,9 @@ def make_solid_rhs(cfg):
 
     def rhs(params, position, velocity, density, mass, stress, idx):
         sp = params.solid
-        # Rigid abrasive particles are not part of the continuum: zero mass here takes them out of
-        # every solid pair sum (they touch the solid only through eq. 23, in make_rhs).
-        masses = tuple(jnp.zeros_like(m) if name == "rigid" else m
-                       for name, m in zip(cfg.phases, phase_mass(cfg, mass)))
+        # Only solid neighbours: fluid and wall particles act on the solid through
+        # make_interface_rhs, rigid abrasive particles through eq. 23 (make_rhs).
+        masses = masses_of_phases(cfg, phase_mass(cfg, mass), SOLID_PHASES)
         rho_s = density[s0:s1]
         p_s = pressure_fn(params, rho_s)
 
@@ -388,6 +398,81 @@ def make_solid_rhs(cfg):
     return rhs
 
 
+def make_interface_rhs(cfg):
+    """Return ``rhs(params, position, velocity, density, mass, stress, idx)`` -> ``(acc_fluid [F, 2],
+    density_rate_fluid [F], acc_solid [S, 2], heat_rate_solid [S])``: the fluid–solid pair terms.
+
+    Formulation (the same pair bracket in both directions, so momentum is exact): for a fluid
+    particle a and a solid particle b, or the other way round,
+
+        dv_a/dt = Σ_b m_b [ −(P_a/ρ_a² + P_b/ρ_b²) I + (τ_a + τ_b)/(ρ_a ρ_b) − Π_ab I ] · ∇_a W_ab,
+
+    eq. 10's bracket with τ = 0 on the fluid side: each phase's pressure from its own EOS (the fluid's
+    at ρ = ρ̄, eq. 8 or the low-Mach EOS; the solid's eq. 13), the solid's deviatoric stress acting
+    on the fluid (traction continuity), Π_ab Monaghan's with the fluid's α, β and c0 (the fluid is
+    the soft side; one Π for both directions). The fluid's density sees the solid's motion,
+    dρ_a/dt += ρ_a Σ_b (m_b/ρ_b) v_ab·∇_a W_ab over its solid neighbours (eq. 6); the solid's density,
+    velocity gradient and artificial stress use solid neighbours only, so the fluid's slip along the
+    wall makes no shear in the solid. No laminar viscosity or δ-diffusion across the interface (the
+    densities differ ×9 between water and copper). The wall rows take no part. AV work on the
+    solid side is counted in its heat (half of each pair's)."""
+    sm, fm = cfg.physics.solid, cfg.physics.fluid
+    kernel = get_kernel(cfg.kernel)
+    fluid_pressure = make_pressure(cfg)
+    solid_pressure = make_solid_pressure(cfg)
+    h, dim, nf = cfg.h, cfg.dim, cfg.n_fluid
+    s0, s1 = cfg.solid_range
+    n = cfg.n_sph
+
+    def rhs(params, position, velocity, density, mass, stress, idx):
+        fp = params.fluid
+        c0, alpha, beta = fp.eos.c0, fp.alpha, fp.beta
+        masses = phase_mass(cfg, mass)
+        prho = (fluid_pressure(params, density) / (density * density)).at[s0:s1].set(
+            solid_pressure(params, density[s0:s1]) / (density[s0:s1] ** 2))
+        tau = jnp.zeros((n, 3), density.dtype).at[s0:s1].set(stress[:, :3])  # τ (xx, yy, xy); 0 in the fluid
+        pos_cols = tuple(fluid.pad(position[:, d], fluid.GHOST_DISTANCE) for d in range(dim))
+        vel_cols = tuple(fluid.pad(velocity[:, d]) for d in range(dim))
+        rho_pad = fluid.pad(density, 1.0)
+        prho_pad = fluid.pad(prho)
+        tau_pad = tuple(fluid.pad(tau[:, k]) for k in range(3))
+
+        def pair_rows(other, with_continuity):
+            m_other = masses_of_phases(cfg, masses, other)
+
+            def rows_fn(rows, idx_rows):
+                pos_a, vel_a, rho_a, prho_a, tau_a = rows
+                geom = fluid.pair_geometry(kernel, h, dim, pos_a, pos_cols, idx_rows)
+                dv = fluid.relative_velocity(vel_a, vel_cols, idx_rows, dim)
+                rho_b = rho_pad[idx_rows]
+                m_b = neighbour_mass(cfg, m_other, idx_rows)
+                v_dot_x = sum(a * b for a, b in zip(dv, geom.dx))
+                inv_rr = 1.0 / (rho_a[:, None] * rho_b)
+                iso = -(prho_a[:, None] + prho_pad[idx_rows])
+                pi = fluid.artificial_viscosity(v_dot_x, fluid.pair_factors(geom, rho_a, rho_b, h), h, c0, alpha, beta)
+                iso = iso - pi
+                s_xx = iso + (tau_a[:, 0:1] + tau_pad[0][idx_rows]) * inv_rr
+                s_yy = iso + (tau_a[:, 1:2] + tau_pad[1][idx_rows]) * inv_rr
+                s_xy = (tau_a[:, 2:3] + tau_pad[2][idx_rows]) * inv_rr
+                gx, gy = geom.grad * geom.dx[0], geom.grad * geom.dx[1]
+                ax = jnp.sum(m_b * (s_xx * gx + s_xy * gy), axis=1)
+                ay = jnp.sum(m_b * (s_xy * gx + s_yy * gy), axis=1)
+                if with_continuity:  # fluid rows: eq. 6 over the solid neighbours
+                    return ax, ay, rho_a * jnp.sum(m_b / rho_b * v_dot_x * geom.grad, axis=1)
+                return ax, ay, 0.5 * jnp.sum(m_b * pi * v_dot_x * geom.grad, axis=1)  # solid rows: AV heat
+
+            return rows_fn
+
+        def rows_of(a, b):
+            return (position[a:b], velocity[a:b], density[a:b], prho[a:b], tau[a:b])
+
+        fx, fy, drho_f = map_rows(pair_rows(SOLID_PHASES, True), rows_of(0, nf), idx[:nf])
+        sx, sy, heat_s = map_rows(pair_rows(("fluid",), False), rows_of(s0, s1), idx[s0:s1])
+        return jnp.stack([fx, fy], axis=1), drho_f, jnp.stack([sx, sy], axis=1), heat_s
+
+    return rhs
+
+
 def make_porosity(cfg):
     """``porosity(state, nbrs) -> ε [N]`` (eq. 5) for coupled scenes, ``None`` otherwise."""
     if cfg.physics.coupling is None:
@@ -414,6 +499,7 @@ def make_rhs(cfg):
     sph_rhs = (make_sph_rhs(cfg, with_theta=coupled and ph.coupling.hydrodynamic)
                if cfg.n_fluid + cfg.n_wall else None)
     solid_rhs = make_solid_rhs(cfg) if ph.solid is not None else None
+    interface_rhs = make_interface_rhs(cfg) if ph.solid is not None and cfg.n_fluid else None
     porosity_fn = make_porosity(cfg)
     kernel = get_kernel(cfg.kernel)
 
@@ -462,6 +548,14 @@ def make_rhs(cfg):
             acc_parts.append(acc_s)
             drho_parts.append(drho_s)
             solid_rates = SolidRates(stress_rate, heat)
+        if interface_rhs is not None:
+            acc_fi, drho_fi, acc_si, heat_si = interface_rhs(params, state.position, state.velocity, state.density,
+                                                             state.mass, state.solid.stress, idx)
+            nf, (s0, s1) = cfg.n_fluid, cfg.solid_range
+            acc_parts[0] = acc_parts[0].at[:nf].add(acc_fi)
+            drho_parts[0] = drho_parts[0].at[:nf].add(drho_fi)
+            acc_parts[1] = acc_parts[1] + acc_si
+            solid_rates = solid_rates._replace(heat_rate=solid_rates.heat_rate + heat_si)
         if cfg.n_rigid:  # the bodies move their particles; no SPH rate of their own
             acc_parts.append(jnp.zeros((cfg.n_rigid, cfg.dim), state.position.dtype))
             drho_parts.append(jnp.zeros((cfg.n_rigid,), state.density.dtype))
