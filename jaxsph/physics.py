@@ -276,9 +276,14 @@ def make_solid_rhs(cfg):
 
     def rhs(params, position, velocity, density, mass, stress, idx):
         sp = params.solid
-        # Only solid neighbours: fluid and wall particles act on the solid through
-        # make_interface_rhs, rigid abrasive particles through eq. 23 (make_rhs).
-        masses = masses_of_phases(cfg, phase_mass(cfg, mass), SOLID_PHASES)
+        # Momentum: solid neighbours only (the fluid's force is make_interface_rhs's, the rigid
+        # abrasive's eq. 23's in make_rhs). Kinematics (continuity, velocity gradient, M): the solid
+        # and the fluid, so that the work of the fluid–solid pair forces on the solid's pressure and
+        # deviatoric stress is matched by its EOS and elastic energy (a solid-only continuity left it
+        # unmatched, and a water layer on an elastic slab gained energy until it blew up).
+        pm = phase_mass(cfg, mass)
+        masses = masses_of_phases(cfg, pm, SOLID_PHASES)
+        kin_masses = masses_of_phases(cfg, pm, SOLID_PHASES + ("fluid",)) if cfg.n_fluid else masses
         rho_s = density[s0:s1]
         p_s = pressure_fn(params, rho_s)
 
@@ -308,7 +313,7 @@ def make_solid_rhs(cfg):
             support); a particle with too few neighbours (det M ≤ 0.05) keeps M⁻¹ = I."""
             (pos_a,) = rows
             geom = fluid.pair_geometry(kernel, h, dim, pos_a, pos_cols, idx_rows)
-            wv = neighbour_mass(cfg, masses, idx_rows) / rho_pad[idx_rows] * geom.grad
+            wv = neighbour_mass(cfg, kin_masses, idx_rows) / rho_pad[idx_rows] * geom.grad
             mxx = -jnp.sum(wv * geom.dx[0] * geom.dx[0], axis=1)
             mxy = -jnp.sum(wv * geom.dx[0] * geom.dx[1], axis=1)
             myy = -jnp.sum(wv * geom.dx[1] * geom.dx[1], axis=1)
@@ -332,10 +337,10 @@ def make_solid_rhs(cfg):
             dv = fluid.relative_velocity(vel_a, vel_cols, idx_rows, dim)
             rho_b = rho_pad[idx_rows]
             m_b = neighbour_mass(cfg, masses, idx_rows)
-            vol_b = m_b / rho_b
-            drho, v_dot_x = fluid.continuity_rate(rho_a, vol_b, geom, dv)  # eq. 9
+            vol_k = (neighbour_mass(cfg, kin_masses, idx_rows) if cfg.n_fluid else m_b) / rho_b
+            drho, v_dot_x = fluid.continuity_rate(rho_a, vol_k, geom, dv)  # eq. 9
             # velocity gradient L^{αβ} = ∂v^α/∂x^β = −Σ_b V_b (v_a − v_b)^α x_ab^β F_ab
-            wv = vol_b * geom.grad
+            wv = vol_k * geom.grad
             lxx = -jnp.sum(wv * dv[0] * geom.dx[0], axis=1)
             lxy = -jnp.sum(wv * dv[0] * geom.dx[1], axis=1)
             lyx = -jnp.sum(wv * dv[1] * geom.dx[0], axis=1)
@@ -411,11 +416,13 @@ def make_interface_rhs(cfg):
     at ρ = ρ̄, eq. 8 or the low-Mach EOS; the solid's eq. 13), the solid's deviatoric stress acting
     on the fluid (traction continuity), Π_ab Monaghan's with the fluid's α, β and c0 (the fluid is
     the soft side; one Π for both directions). The fluid's density sees the solid's motion,
-    dρ_a/dt += ρ_a Σ_b (m_b/ρ_b) v_ab·∇_a W_ab over its solid neighbours (eq. 6); the solid's density,
-    velocity gradient and artificial stress use solid neighbours only, so the fluid's slip along the
-    wall makes no shear in the solid. No laminar viscosity or δ-diffusion across the interface (the
-    densities differ ×9 between water and copper). The wall rows take no part. AV work on the
-    solid side is counted in its heat (half of each pair's)."""
+    dρ_a/dt += ρ_a Σ_b (m_b/ρ_b) v_ab·∇_a W_ab over its solid neighbours (eq. 6), and the solid's
+    density and velocity gradient (eq. 9, eq. 11's rates; make_solid_rhs) see the fluid's: each
+    side's pressure and stress then do work only through its own EOS and elastic energy, as in a
+    single-phase pair (with solid-only kinematics a water layer on an elastic slab gained energy
+    until it blew up). The artificial stress stays solid–solid. No laminar viscosity or δ-diffusion
+    across the interface (the densities differ ×9 between water and copper). The wall rows take no
+    part. AV work on the solid side is counted in its heat (half of each pair's)."""
     sm, fm = cfg.physics.solid, cfg.physics.fluid
     kernel = get_kernel(cfg.kernel)
     fluid_pressure = make_pressure(cfg)

@@ -2,17 +2,19 @@
 
 References: Newton's third law — the pair bracket is the same in both directions, so the total
 force Σ m_a dv_a/dt over a wall-free fluid + solid system vanishes to round-off at any state, and
-total momentum is conserved to round-off along a run; traction continuity at rest — a still
-water layer on an elastic slab loads the slab's surface with its hydrostatic pressure ρ g H.
+total momentum is conserved to round-off along a run; statics — a still water layer on an
+elastic slab (held by support rows) rests on it: the fluid's force on the slab is the water's
+weight (less what the side walls carry) and the slab's mean vertical stress is the hydrostatic
+load ρ_w g H plus its own weight above each row.
 """
 import numpy as np
 import pytest
 
 from jaxsph import integrate, neighbors
 from jaxsph import params as P
-from jaxsph.config import FluidModel, Physics, SceneConfig, SolidModel
-from jaxsph.physics import make_rhs
-from jaxsph.scenes._geometry import lattice
+from jaxsph.config import FluidModel, Physics, SceneConfig, SolidModel, WallModel
+from jaxsph.physics import make_interface_rhs, make_rhs, make_solid_pressure
+from jaxsph.scenes._geometry import lattice, tank_walls
 from jaxsph.state import make_solid_state, make_state
 
 DX = 0.01  # [m]
@@ -85,3 +87,65 @@ def test_fluid_solid_scene_needs_no_coupling():
                        "n_points": 1, "h_c": 0.02},
                     physics=Physics(fluid=FluidModel(), walls=None, solid=SolidModel(), dem=DemModel(),
                                     coupling=CouplingModel()))
+
+
+G = 9.81
+
+
+def water_on_slab():
+    """A 20 × 10 water layer (low-Mach linear EOS, c0 = 20 m/s, dummy side walls) at rest on a
+    20 × 6 elastic slab (E = 5 MPa, ν = 0.3, ρ_s = 1200 kg/m³) on 3 support rows, with gravity; the
+    water starts hydrostatic, the slab unstressed."""
+    x0 = y0 = 0.05
+    support = lattice(x0, y0, 20, 3, DX)
+    slab = lattice(x0, y0 + 3 * DX, 20, 6, DX)
+    y_top = y0 + 9 * DX
+    water = lattice(x0, y_top, 20, 10, DX)
+    walls = tank_walls(x0, y0, 20 * DX, 9 * DX + 15 * DX, DX, 3)
+    depth = y_top + 10 * DX - water[:, 1]
+    cfg = SceneConfig(name="water_on_slab", n_fluid=len(water), n_wall=len(walls), n_solid=len(slab),
+                      n_support=len(support), dx=DX, h=1.3 * DX, box=(0.4, 0.4), dtype="float64",
+                      extras=(("y_top", y_top), ("depth", 10 * DX)),
+                      physics=Physics(fluid=FluidModel(eos="linear", viscosity=None), walls=WallModel(), gravity=True,
+                                      solid=SolidModel(eos="linear")))
+    fp = P.fluid_params(P.eos_params("linear", rho0=1000.0, c0=20.0, dtype="float64"), alpha=0.2, dtype="float64")
+    sp = P.elastic_solid_params(E=5.0e6, nu=0.3, rho0=1200.0, dtype="float64")
+    params = P.Params(fluid=fp, gravity=np.array([0.0, -G]), dt=np.asarray(1.0), solid=sp)
+    n_s = len(slab) + len(support)
+    pos = np.concatenate([water, walls, slab, support])
+    rho = np.concatenate([1000.0 * (1.0 + G * depth / 20.0 ** 2), np.full(len(walls), 1000.0), np.full(n_s, 1200.0)])
+    mass = np.concatenate([np.full(len(water) + len(walls), 1000.0 * DX * DX), np.full(n_s, 1200.0 * DX * DX)])
+    state = make_state(pos, 0.0, rho, mass, dtype="float64", solid=make_solid_state(n_s, "float64"))
+    dt = integrate.stable_dt(cfg, params, v_max=0.5, state=state)
+    return cfg, params._replace(dt=np.asarray(dt)), state
+
+
+@pytest.fixture(scope="module")
+def slab_at_rest():
+    cfg, params, state = water_on_slab()
+    res = integrate.run(cfg, params, state, n_frames=8, steps_per_frame=int(0.05 / float(params.dt)), progress=False)
+    return cfg, params, state, res
+
+
+def test_still_water_rests_on_an_elastic_slab(slab_at_rest):
+    cfg, params, state, res = slab_at_rest
+    s = res.state
+    nf, (s0, s1) = cfg.n_fluid, cfg.solid_range
+    # settled: no growth, residual motion < 1 % of sqrt(g H)
+    v = np.abs(np.asarray(s.velocity)).max()
+    assert v < 0.01 * np.sqrt(G * cfg.extra("depth")), v
+    # the slab carries the water: fluid force on the solid = water weight (the walls take the rest)
+    nbrs = neighbors.allocate(cfg, s)
+    _, _, acc_solid, _ = make_interface_rhs(cfg)(params, s.position, s.velocity, s.density, s.mass, s.solid.stress,
+                                                 neighbors.sph_part(nbrs).idx)
+    force = (np.asarray(s.mass)[s0:s1, None] * np.asarray(acc_solid)).sum(0)
+    weight = float(np.asarray(s.mass)[:nf].sum()) * G
+    assert abs(force[1] / -weight - 1.0) < 0.03, force / weight
+    assert abs(force[0]) < 1e-6 * weight
+    # mean vertical stress of the free slab = −(ρ_w g H + ρ_s g (y_top − y)), averaged over its rows
+    n_slab = cfg.n_solid
+    p = np.asarray(make_solid_pressure(cfg)(params, s.density[s0:s1]))[:n_slab]
+    syy = -p + np.asarray(s.solid.stress)[:n_slab, 1]
+    y = np.asarray(s.position)[s0:s0 + n_slab, 1]
+    ref = -(1000.0 * G * cfg.extra("depth") + 1200.0 * G * (cfg.extra("y_top") - y))
+    assert abs(syy.mean() / ref.mean() - 1.0) < 0.02, (syy.mean(), ref.mean())
