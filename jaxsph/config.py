@@ -320,11 +320,9 @@ class SceneConfig:
                 raise ValueError(f"n_bodies = {self.n_bodies}: must be in [1, n_rigid = {self.n_rigid}]")
             if self.dim != 2:
                 raise ValueError(f"dim = {self.dim}: rigid bodies are 2D in this release (dim must be 2)")
-            if self.n_fluid + self.n_wall > 0:
-                # Fluid–rigid pairs (pressure on the body, its density from continuity) come with the
-                # fluid–solid terms.
-                raise ValueError("fluid–rigid scenes: not implemented yet (n_fluid + n_wall must be 0 with "
-                                 "physics.rigid)")
+            if self.physics.coupling is not None:
+                raise ValueError("physics.coupling with physics.rigid: coupled SPH–DEM scenes with rigid SPH bodies "
+                                 "are not implemented yet")
         elif self.n_bodies:
             raise ValueError(f"n_bodies = {self.n_bodies} without physics.rigid")
         if self.physics.dem is not None:

@@ -248,7 +248,7 @@ def make_step(cfg, member_axis=None):
             new_rigid = rs_pred._replace(velocity=rv_half + half * rr.acceleration,
                                          omega=rw_half + half * rr.angular_acceleration,
                                          acceleration=rr.acceleration, angular_acceleration=rr.angular_acceleration,
-                                         contact_force=rr.contact_force)
+                                         contact_force=rr.contact_force, fluid_force=rr.fluid_force)
             velocity = velocity.at[r0:r1].set(rigid.particle_kinematics(new_rigid)[1])
         state = state._replace(position=position, velocity=velocity, density=density,
                                acceleration=rates.acceleration, density_rate=rates.density_rate,
@@ -339,7 +339,8 @@ def evaluate_rates(cfg, params, state, nbrs):
     if rates.rigid is not None:
         state = state._replace(rigid=state.rigid._replace(acceleration=rates.rigid.acceleration,
                                                           angular_acceleration=rates.rigid.angular_acceleration,
-                                                          contact_force=rates.rigid.contact_force))
+                                                          contact_force=rates.rigid.contact_force,
+                                                          fluid_force=rates.rigid.fluid_force))
     if rates.dem is not None:
         # The spring histories stay as they are: evaluating rates is not a step.
         state = state._replace(dem=state.dem._replace(acceleration=rates.dem.acceleration,

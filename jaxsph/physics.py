@@ -117,11 +117,12 @@ class SolidRates(NamedTuple):
 
 
 class RigidRates(NamedTuple):
-    """Rigid bodies (Newton–Euler): accelerations and the eq. 23 force on each body."""
+    """Rigid bodies (Newton–Euler): accelerations, the eq. 23 and the fluid's force on each body."""
 
     acceleration: jnp.ndarray  # [B, 2]
     angular_acceleration: jnp.ndarray  # [B]
     contact_force: jnp.ndarray  # [B, 2]
+    fluid_force: jnp.ndarray  # [B, 2]
 
 
 class Rates(NamedTuple):
@@ -156,8 +157,9 @@ def make_sph_rhs(cfg, with_theta: bool = False):
         fp = params.fluid
         c0 = fp.eos.c0
         if uniform_mass:
-            # solid and rigid neighbours act on the fluid through make_interface_rhs only
-            masses = masses_of_phases(cfg, phase_mass(cfg, mass), FLUID_PHASES)
+            # solid neighbours act on the fluid through make_interface_rhs; rigid-body particles are
+            # moving dynamic-boundary neighbours (their reaction: make_rigid_fluid_rhs)
+            masses = masses_of_phases(cfg, phase_mass(cfg, mass), FLUID_PHASES + ("rigid",))
             mass_of = lambda ids: neighbour_mass(cfg, masses, ids)  # noqa: E731
         else:
             mass_pad = fluid.pad(mass)
@@ -480,6 +482,56 @@ def make_interface_rhs(cfg):
     return rhs
 
 
+def make_rigid_fluid_rhs(cfg):
+    """Return ``rhs(params, position, velocity, density, mass, idx)`` -> ``(acceleration [J, 2],
+    density_rate [J])`` of the rigid bodies' SPH particles from their fluid neighbours (Type 2).
+
+    The mirror of the fluid rows' eq. 7 pair terms with a rigid neighbour (pressure from the fluid
+    EOS at the rigid particle's density, Monaghan Π and the laminar viscosity with the fluid's
+    constants), so each pair's forces are equal and opposite: m_j × the acceleration here is the
+    fluid's force on particle j, which the body sums. The density follows eq. 6 over the fluid
+    neighbours with the particle's rigid-body velocity (the dynamic boundary of a moving wall)."""
+    fm = cfg.physics.fluid
+    kernel = get_kernel(cfg.kernel)
+    pressure_fn = make_pressure(cfg)
+    h, dim = cfg.h, cfg.dim
+    r0, r1 = cfg.phases["rigid"]
+
+    def rhs(params, position, velocity, density, mass, idx):
+        fp = params.fluid
+        c0 = fp.eos.c0
+        masses = masses_of_phases(cfg, phase_mass(cfg, mass), ("fluid",))
+        p_rho2 = pressure_fn(params, density) / (density * density)
+        pos_cols = tuple(fluid.pad(position[:, d], fluid.GHOST_DISTANCE) for d in range(dim))
+        vel_cols = tuple(fluid.pad(velocity[:, d]) for d in range(dim))
+        rho_pad = fluid.pad(density, 1.0)
+        prho_pad = fluid.pad(p_rho2)
+
+        def rigid_rows(rows, idx_rows):
+            pos_a, vel_a, rho_a, prho_a = rows
+            geom = fluid.pair_geometry(kernel, h, dim, pos_a, pos_cols, idx_rows)
+            dv = fluid.relative_velocity(vel_a, vel_cols, idx_rows, dim)
+            rho_b = rho_pad[idx_rows]
+            m_b = neighbour_mass(cfg, masses, idx_rows)
+            drho, v_dot_x = fluid.continuity_rate(rho_a, m_b / rho_b, geom, dv)
+            factors = fluid.pair_factors(geom, rho_a, rho_b, h)
+            coef = prho_a[:, None] + prho_pad[idx_rows]
+            if fm.artificial_viscosity:
+                coef = coef + fluid.artificial_viscosity(v_dot_x, factors, h, c0, fp.alpha, fp.beta)
+            coef = -m_b * coef * geom.grad
+            acc = [jnp.sum(coef * geom.dx[d], axis=1) for d in range(dim)]
+            if fm.viscosity is not None:
+                visc = m_b * fluid.laminar_viscosity_coefficient(fm.viscosity, geom, factors, rho_a, rho_b, fp.mu)
+                acc = [acc[d] + jnp.sum(visc * dv[d], axis=1) for d in range(dim)]
+            return tuple(acc) + (drho,)
+
+        rows = (position[r0:r1], velocity[r0:r1], density[r0:r1], p_rho2[r0:r1])
+        out = map_rows(rigid_rows, rows, idx[r0:r1])
+        return jnp.stack(out[:dim], axis=1), out[dim]
+
+    return rhs
+
+
 def make_porosity(cfg):
     """``porosity(state, nbrs) -> ε [N]`` (eq. 5) for coupled scenes, ``None`` otherwise."""
     if cfg.physics.coupling is None:
@@ -507,29 +559,45 @@ def make_rhs(cfg):
                if cfg.n_fluid + cfg.n_wall else None)
     solid_rhs = make_solid_rhs(cfg) if ph.solid is not None else None
     interface_rhs = make_interface_rhs(cfg) if ph.solid is not None and cfg.n_fluid else None
+    rigid_fluid_rhs = make_rigid_fluid_rhs(cfg) if ph.rigid is not None and cfg.n_fluid else None
     porosity_fn = make_porosity(cfg)
     kernel = get_kernel(cfg.kernel)
 
-    def rigid_rhs(params, state, idx, acc):
-        """Eq. 23 between every rigid SPH particle j and the solid particles a within d_ini of it,
-        equal and opposite, reduced to each body's force and torque. The contact point is the solid
-        particle (penalty_contacts' "particle" form with the body's ω), so the pair's moment about
-        any origin vanishes and angular momentum is exact."""
+    def rigid_rhs(params, state, idx, acc, drho):
+        """Loads on the rigid bodies, reduced to each body's force and torque about its centre:
+        the fluid's pair forces on its particles (make_rigid_fluid_rhs; their density rates go
+        into ``drho``), and eq. 23 between every rigid particle j and the solid particles a within
+        d_ini of it, equal and opposite. The contact point is the solid particle (penalty_contacts'
+        "particle" form with the body's ω), so the pair's moment about any origin vanishes and
+        angular momentum is exact."""
         rs = state.rigid
-        zero = jnp.zeros_like(rs.velocity)
-        if not cfg.rigid_solid_contact:
-            return acc, RigidRates(zero, jnp.zeros_like(rs.omega), zero)
         r0, r1 = cfg.phases["rigid"]
-        rm, rp = ph.rigid, params.rigid
         x_j, v_j = state.position[r0:r1], state.velocity[r0:r1]
-        pen = dem.penalty_contacts(params.dt, rp.penetration, cfg.dx, x_j, v_j, rs.omega[rs.body],
-                                   jnp.zeros((cfg.n_rigid,), x_j.dtype), state.position, state.velocity,
-                                   state.mass, idx[r0:r1], solid_range=cfg.solid_range,
-                                   friction=rp.friction if rm.solid_friction_cap else None,
-                                   contact_point="particle")
-        force, torque = rigid.body_loads(rs, x_j, pen.dem_force, pen.dem_torque, cfg.n_bodies)
-        acc = acc + pen.sph_force / state.mass[:, None]
-        return acc, RigidRates(force / rs.mass[:, None], torque / rs.inertia, force)
+        zero_j = jnp.zeros((cfg.n_rigid,), x_j.dtype)
+        force = torque = 0.0
+        fluid_force = jnp.zeros_like(rs.velocity)
+        contact_force = jnp.zeros_like(rs.velocity)
+        if rigid_fluid_rhs is not None:
+            acc_j, drho_j = rigid_fluid_rhs(params, state.position, state.velocity, state.density, state.mass, idx)
+            fluid_force, t_f = rigid.body_loads(rs, x_j, state.mass[r0:r1, None] * acc_j, zero_j, cfg.n_bodies)
+            drho = drho.at[r0:r1].set(drho_j)
+            force, torque = fluid_force, t_f
+        if cfg.rigid_solid_contact:
+            rm, rp = ph.rigid, params.rigid
+            pen = dem.penalty_contacts(params.dt, rp.penetration, cfg.dx, x_j, v_j, rs.omega[rs.body], zero_j,
+                                       state.position, state.velocity, state.mass, idx[r0:r1],
+                                       solid_range=cfg.solid_range,
+                                       friction=rp.friction if rm.solid_friction_cap else None,
+                                       contact_point="particle")
+            contact_force, t_c = rigid.body_loads(rs, x_j, pen.dem_force, pen.dem_torque, cfg.n_bodies)
+            force, torque = force + contact_force, torque + t_c
+            acc = acc + pen.sph_force / state.mass[:, None]
+        force = force + jnp.zeros_like(rs.velocity)
+        torque = torque + jnp.zeros_like(rs.omega)
+        body_acc = force / rs.mass[:, None]
+        if ph.gravity:
+            body_acc = body_acc + params.gravity
+        return acc, drho, RigidRates(body_acc, torque / rs.inertia, contact_force, fluid_force)
 
     def hold_supports(acc):
         """Support rows keep their prescribed velocity, whatever force (stress, gravity, eq. 23)
@@ -574,7 +642,7 @@ def make_rhs(cfg):
             drho = jnp.zeros_like(state.density)
         rigid_rates = None
         if ph.rigid is not None:
-            acc, rigid_rates = rigid_rhs(params, state, idx, acc)
+            acc, drho, rigid_rates = rigid_rhs(params, state, idx, acc, drho)
         if ph.dem is None:
             return Rates(hold_supports(acc), drho, None, solid_rates, rigid_rates)
         d = state.dem

@@ -8,9 +8,18 @@ particles follow it rigidly,
 
 and the forces on them add up to the body's force and torque about X_b (Newton–Euler in 2D).
 The particles sit in the SPH arrays (phase ``"rigid"``, the last static range), so the SPH–SPH
-neighbour list at 2h finds their solid neighbours: the solid–abrasive contact is eq. 23 between
-each abrasive SPH particle and the solid particles within d_ini of it (the same penalty as Type 1,
-:func:`jaxsph.dem.penalty_contacts`, with the abrasive's contact radius 0 at each of its particles).
+neighbour list at 2h finds their neighbours:
+
+* solid: the solid–abrasive contact is eq. 23 between each abrasive SPH particle and the solid
+  particles within d_ini of it (the same penalty as Type 1, :func:`jaxsph.dem.penalty_contacts`,
+  with the abrasive's contact radius 0 at each of its particles);
+* fluid: the paper's "density and pressure evolution between abrasive SPH particles and water-jet
+  particles ... by the kernel function with the smooth length h" — the rigid particles are moving
+  dynamic-boundary particles: the fluid sees them in eqs. 6–7 like its own neighbours, their density
+  follows eq. 6 over their fluid neighbours (with the body's velocity), their pressure the fluid's
+  EOS, and each fluid pair force acts back on the body (equal and opposite). Their SPH mass and
+  density are therefore fluid-facing (ρ_f0 × the particle's area, ρ ≈ ρ_f0); the body's own mass
+  and inertia are in :class:`RigidState`.
 
 2D, per unit depth: masses kg/m, inertia kg m, forces N/m, torques N.
 """
@@ -38,6 +47,7 @@ class RigidState(NamedTuple):
     offset               [J, 2]  m       o_j, the particle's position relative to X_b at θ_b = 0
     body                 [J]     int32   the body each particle belongs to
     contact_force        [B, 2]  N/m     eq. 23 force on the body at the last evaluation
+    fluid_force          [B, 2]  N/m     the fluid's force on the body at the last evaluation
     """
 
     position: jnp.ndarray
@@ -51,6 +61,7 @@ class RigidState(NamedTuple):
     offset: jnp.ndarray
     body: jnp.ndarray
     contact_force: jnp.ndarray
+    fluid_force: jnp.ndarray
 
 
 def disk_offsets(radius: float, dx: float) -> np.ndarray:
@@ -77,13 +88,13 @@ def disk_offsets(radius: float, dx: float) -> np.ndarray:
 
 def make_rigid_disk(centre, radius: float, dx: float, density: float, *, velocity=(0.0, 0.0), omega=0.0,
                     dtype="float32") -> tuple:
-    """One rigid disk body of material ``density`` [kg/m³]. Returns ``(RigidState, particle_mass)``
-    where the SPH particles' positions are ``particle_positions(state)``.
+    """One rigid disk body of material ``density`` [kg/m³]. Returns ``(RigidState, particle_area)``
+    where the SPH particles' positions are ``particle_positions(state)`` and ``particle_area`` =
+    π R²/J [m²] is each particle's share of the disk (its fluid-facing SPH mass is ρ_f0 × it).
 
     The body's mass and inertia are the disk's, M = ρ π R² and I = ½ M R² (not the particle sum,
     which is a few % off at R = 2 dx), so a Type 2 abrasive carries the same momentum and kinetic
-    energy as the Type 1 DEM disk of the same size; its particles carry M/J each (used only where
-    the SPH equations need a particle mass)."""
+    energy as the Type 1 DEM disk of the same size."""
     offsets = disk_offsets(radius, dx)
     m = density * math.pi * radius ** 2
     j = offsets.shape[0]
@@ -98,8 +109,8 @@ def make_rigid_disk(centre, radius: float, dx: float, density: float, *, velocit
         inertia=jnp.full((1,), 0.5 * m * radius ** 2, dtype),
         offset=jnp.asarray(offsets, dtype),
         body=jnp.zeros((j,), jnp.int32),
-        contact_force=jnp.zeros((1, 2), dtype))
-    return state, m / j
+        contact_force=jnp.zeros((1, 2), dtype), fluid_force=jnp.zeros((1, 2), dtype))
+    return state, math.pi * radius ** 2 / j
 
 
 def rotate(angle, vec):

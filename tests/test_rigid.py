@@ -140,3 +140,79 @@ def test_bad_rigid_input_is_refused():
         integrate.check_state(cfg, moved)
     with pytest.raises(ValueError, match="params.rigid"):
         integrate.stability_bounds(cfg, params._replace(rigid=None), state=state)
+
+
+# ---- Type 2 in water: the rigid particles as moving dynamic-boundary neighbours of the fluid ----
+
+def rigid_disk_in_water(*, walls, gravity, speed=0.0, body_density=2000.0, dx=0.02, radius=0.1):
+    """A rigid disk of ``body_density`` in a 1 m × 0.6 m water pool (low-Mach linear EOS,
+    c0 = 20 m/s, started hydrostatic), with or without dummy walls."""
+    from jaxsph import params as P
+    from jaxsph.config import FluidModel, WallModel
+    from jaxsph.scenes._geometry import lattice, tank_walls
+    from jaxsph.state import make_state
+
+    x0 = y0 = 0.1
+    width, depth = 1.0, 0.6
+    centre = np.array([x0 + 0.5 * width, y0 + 0.5 * depth])
+    water = lattice(x0, y0, int(round(width / dx)), int(round(depth / dx)), dx)
+    water = water[np.linalg.norm(water - centre, axis=1) > radius + 0.5 * dx]
+    wall = tank_walls(x0, y0, width, 1.2 * depth, dx, 3) if walls else np.zeros((0, 2))
+    body, area = rigid.make_rigid_disk(centre, radius, dx, body_density, velocity=(speed, 0.0), dtype="float64")
+    x_j, v_j = (np.asarray(a) for a in rigid.particle_kinematics(body))
+    g = 9.81 if gravity else 0.0
+    c0, rho0 = 20.0, 1000.0
+    top = y0 + depth
+
+    def rho_at(y):
+        return rho0 * (1.0 + g * np.maximum(top - y, 0.0) / c0 ** 2)
+
+    cfg = SceneConfig(name="disk_in_water", n_fluid=len(water), n_wall=len(wall), n_rigid=len(x_j), n_bodies=1,
+                      dx=dx, h=1.3 * dx, box=(x0 + width + 0.2, y0 + 1.4 * depth), dtype="float64",
+                      physics=Physics(fluid=FluidModel(eos="linear", viscosity="lo_shao"),
+                                      walls=WallModel() if walls else None, gravity=gravity, rigid=RigidModel()))
+    fp = P.fluid_params(P.eos_params("linear", rho0=rho0, c0=c0, dtype="float64"), alpha=0.1, mu=1e-3,
+                        dtype="float64")
+    params = P.Params(fluid=fp, gravity=np.array([0.0, -g]), dt=np.asarray(1.0), rigid=P.rigid_params(dtype="float64"))
+    pos = np.concatenate([water, wall, x_j])
+    vel = np.concatenate([np.zeros((len(water) + len(wall), 2)), v_j])
+    rho = np.concatenate([rho_at(water[:, 1]), np.full(len(wall), rho0), rho_at(x_j[:, 1])])
+    mass = np.concatenate([np.full(len(water) + len(wall), rho0 * dx * dx), np.full(len(x_j), rho0 * area)])
+    state = make_state(pos, vel, rho, mass, dtype="float64", rigid=body)
+    dt = integrate.stable_dt(cfg, params, v_max=max(speed, 0.5), state=state)
+    return cfg, params._replace(dt=np.asarray(dt)), state
+
+
+def test_fluid_and_rigid_body_exchange_momentum_exactly():
+    # no walls, no gravity: the disk drives through the water; fluid + body momentum is constant
+    cfg, params, state = rigid_disk_in_water(walls=False, gravity=False, speed=0.5)
+    res = integrate.run(cfg, params, state, n_frames=4, steps_per_frame=50, progress=False)
+    nf = cfg.n_fluid
+
+    def momentum(s):
+        return (np.asarray(s.mass)[:nf, None] * np.asarray(s.velocity)[:nf]).sum(0) + \
+            np.asarray(s.rigid.mass)[0] * np.asarray(s.rigid.velocity)[0]
+
+    p0, p1 = momentum(state), momentum(res.state)
+    scale = np.asarray(state.rigid.mass)[0] * 0.5
+    assert np.asarray(res.state.rigid.velocity)[0, 0] < 0.5 * (1 - 1e-3)  # the water slows the disk
+    assert np.abs(p1 - p0).max() <= 1e-12 * scale, (p0, p1)
+
+
+def test_neutrally_buoyant_disk_is_carried_by_the_water():
+    # Archimedes: still water pushes a submerged body up with ρ g A (A = π R²); a disk of the water's
+    # density therefore stays where it is. The pool starts hydrostatic, so the force oscillates
+    # (sloshing): its mean over 0.3 s is compared.
+    cfg, params, state = rigid_disk_in_water(walls=True, gravity=True, body_density=1000.0)
+
+    def save(params, s):
+        return {"fluid_force": s.rigid.fluid_force, "centre": s.rigid.position}
+
+    res = integrate.run(cfg, params, state, n_frames=10, steps_per_frame=int(0.03 / float(params.dt)), save_fn=save,
+                        progress=False)
+    f = res.frames["fluid_force"][:, 0]
+    buoyancy = 1000.0 * 9.81 * math.pi * 0.1 ** 2
+    assert abs(f[:, 1].mean() / buoyancy - 1.0) < 0.05, f[:, 1] / buoyancy
+    assert np.abs(f[:, 0]).max() < 1e-6 * buoyancy  # symmetric pool
+    drift = np.abs(res.frames["centre"][:, 0] - np.asarray(state.rigid.position)[0]).max()
+    assert drift < cfg.dx, drift

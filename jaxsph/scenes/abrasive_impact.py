@@ -73,7 +73,8 @@ def build(**overrides):
     params = P.Params(fluid=None, gravity=jnp.zeros(2, dtype), dt=jnp.asarray(1.0, dtype), solid=sp)
     v0 = (0.0, -o["speed"])
     if type2:
-        body, m_j = rigid.make_rigid_disk(centre, r, dx, o["rho_abrasive"], velocity=v0, dtype=dtype)
+        # no water here: the rigid particles' SPH mass and density (fluid-facing) take no part
+        body, area_j = rigid.make_rigid_disk(centre, r, dx, o["rho_abrasive"], velocity=v0, dtype=dtype)
         x_j, v_j = (np.asarray(a) for a in rigid.particle_kinematics(body))
         cfg = SceneConfig(**common, n_rigid=len(x_j), n_bodies=1,
                           physics=Physics(fluid=None, walls=None, gravity=False, solid=model,
@@ -81,7 +82,7 @@ def build(**overrides):
         params = params._replace(rigid=P.rigid_params(o["penetration"], o["friction"], dtype=dtype))
         state = make_state(np.concatenate([pos, x_j]), np.concatenate([velocity, v_j]),
                            np.concatenate([density, np.full(len(x_j), o["rho_abrasive"])]),
-                           np.concatenate([mass, np.full(len(x_j), m_j)]), dtype=dtype,
+                           np.concatenate([mass, np.full(len(x_j), o["rho_abrasive"] * area_j)]), dtype=dtype,
                            solid=make_solid_state(n_sol, dtype), rigid=body)
     else:
         h_c = 0.5 * (r + dx) * 1.05  # 2 h_c >= R + d_ini: the SPH-to-disk search supplies the eq. 23 candidates
