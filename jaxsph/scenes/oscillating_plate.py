@@ -112,10 +112,19 @@ def oscillation(times, tip_y, y_rest):
     return (float(np.mean(periods)) if len(periods) else float("nan")), np.array(peaks)
 
 
-def validate(size="ci", dtype="float32"):
-    """Metrics for `jaxsph validate oscillating_plate` (CI: 8 particles across H; "full": 16)."""
+CI_N_THICK = 16  # particles across H at CI size (at 8 the period is +10.8 %, see validate)
 
-    cfg, params, state = build(n_thick=8 if size == "ci" else 16, dtype=dtype)
+
+def validate(size="ci", dtype="float32"):
+    """Metrics for `jaxsph validate oscillating_plate`: CI size 16 particles across H ("full": 24),
+    over 1.9 periods (three zero crossings of the tip).
+
+    Why 16 and not 8: bending is where the updated-Lagrangian SPH solid is soft at coarse
+    resolution. At 8 across the period is +10.8 % (a free–free beam 8 % slow even with the corrected
+    momentum), at 16 +4.3 %; the tolerance of 5 % is met from 16 on. tests/test_solid.py keeps the
+    8-across plate as a regression check."""
+
+    cfg, params, state = build(n_thick=CI_N_THICK if size == "ci" else 24, dtype=dtype, periods=1.9)
     return validate_run(cfg, params, state)
 
 
