@@ -8,12 +8,15 @@ is plain WCSPH.
 Layout: rows ``a`` (a static slice of particles), a Dense neighbour index
 ``idx [R, K]`` padded with N, and every per-particle field gathered into its
 own ``[R, K]`` array from a copy padded with one far-away ghost (so padded
-slots give r ≫ 2h and W = ∇W = 0 without a mask).
+slots give r ≫ 2h and W = ∇W = 0 without a mask). The ``*_terms`` helpers
+return per-pair terms [R, K]; :func:`pair_sums` sums all of a block's terms over
+b in one reduction (see there why).
 """
 from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 
 GHOST_DISTANCE = 1.0e6  # [m] position of the padding ghost; any value ≫ the box works
@@ -23,6 +26,31 @@ def pad(field, value=0.0):
     """Append one ghost row to a per-particle field [N, ...] -> [N+1, ...]."""
     ghost = jnp.full((1,) + field.shape[1:], value, field.dtype)
     return jnp.concatenate([field, ghost], axis=0)
+
+
+def pair_sums(terms):
+    """Σ_b of each per-pair term: tuple of [R, K] -> tuple of [R], as ONE variadic reduction.
+
+    Why: XLA:CPU fuses a reduction with the elementwise work that produces it, but with one
+    ``jnp.sum`` per output every [R, K] intermediate shared by two sums (r², F, ρ_b, ...) is
+    materialised and streamed through memory again (~15 arrays per block). One reduce with n
+    outputs fuses the whole pair computation, gathers included, into one loop nest: the dam-break
+    fluid right-hand side ran 0.69× the time of separate sums (20k fluid particles, 2-core CPU).
+    """
+    return _pair_sums(*terms)
+
+
+@jax.custom_jvp
+def _pair_sums(*terms):
+    zeros = tuple(jnp.zeros((), t.dtype) for t in terms)
+    return tuple(jax.lax.reduce(terms, zeros, lambda a, b: tuple(x + y for x, y in zip(a, b)), (1,)))
+
+
+@_pair_sums.defjvp
+def _pair_sums_jvp(primals, tangents):
+    # The sum is linear: its tangent is the sum of the tangents. Written as plain sums because
+    # JAX cannot transpose a variadic reduce (reverse mode through it fails on symbolic zeros).
+    return _pair_sums(*primals), tuple(jnp.sum(t, axis=1) for t in tangents)
 
 
 class PairGeometry(NamedTuple):
@@ -46,10 +74,16 @@ def relative_velocity(vel_rows, vel_pad_cols, idx, dim, wall_rows=False):
     return tuple(vel_rows[:, d:d + 1] - vel_pad_cols[d][idx] for d in range(dim))
 
 
+def continuity_terms(vol_b, geom: PairGeometry, dv):
+    """Per-pair terms of eq. 6 without the ρ̄_a factor: ((m_b/ρ̄_b) v_ab · ∇_a W_ab, v_ab · x_ab), each [R, K]."""
+    v_dot_x = sum(a * b for a, b in zip(dv, geom.dx))
+    return vol_b * v_dot_x * geom.grad, v_dot_x
+
+
 def continuity_rate(rho_bar_a, vol_b, geom: PairGeometry, dv):
     """Eq. 6: dρ̄_a/dt = ρ̄_a Σ_b (m_b/ρ̄_b) v_ab · ∇_a W_ab.   vol_b = m_b/ρ̄_b [R, K]."""
-    v_dot_x = sum(a * b for a, b in zip(dv, geom.dx))
-    return rho_bar_a * jnp.sum(vol_b * v_dot_x * geom.grad, axis=1), v_dot_x
+    term, v_dot_x = continuity_terms(vol_b, geom, dv)
+    return rho_bar_a * jnp.sum(term, axis=1), v_dot_x
 
 
 class PairFactors(NamedTuple):
@@ -63,11 +97,16 @@ def pair_factors(geom: PairGeometry, rho_bar_a, rho_bar_b, h) -> PairFactors:
     return PairFactors(1.0 / (geom.r2 + 0.01 * h * h), 1.0 / (rho_bar_a[:, None] + rho_bar_b))
 
 
+def density_diffusion_terms(rho_bar_a, rho_bar_b, vol_b, geom: PairGeometry, f: PairFactors):
+    """Per-pair terms ψ_ab·∇_a W_ab V_b [R, K] of the δ-term (without its δ h c0 factor)."""
+    psi = -2.0 * (rho_bar_b - rho_bar_a[:, None]) * geom.r2 * f.inv_r2eta
+    return psi * geom.grad * vol_b
+
+
 def density_diffusion_rate(rho_bar_a, rho_bar_b, vol_b, geom: PairGeometry, f: PairFactors, h, c0, delta):
     """Molteni & Colagrossi (2009) δ-term added to eq. 6:
     D_a = δ h c0 Σ_b ψ_ab·∇_a W_ab V_b,  ψ_ab = 2 (ρ̄_b - ρ̄_a) x_ba/(|x_ab|² + η²)."""
-    psi = -2.0 * (rho_bar_b - rho_bar_a[:, None]) * geom.r2 * f.inv_r2eta
-    return delta * h * c0 * jnp.sum(psi * geom.grad * vol_b, axis=1)
+    return delta * h * c0 * jnp.sum(density_diffusion_terms(rho_bar_a, rho_bar_b, vol_b, geom, f), axis=1)
 
 
 def artificial_viscosity(v_dot_x, f: PairFactors, h, c0, alpha, beta):

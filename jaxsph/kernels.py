@@ -56,10 +56,13 @@ def cubic_spline_grad_factor(r2, h, dim=2):
     """(1/r) dW/dr of eq. 3: a_d/h² (-2 + 3q/2) for q < 1, -a_d (2-q)²/(2 h² q) for 1 <= q < 2."""
     q = jnp.sqrt(r2) / h
     inner = -2.0 + 1.5 * q
-    # q >= 1 in this branch; the where keeps the unused lane finite for q -> 0 (and, unlike
-    # maximum, gives the full derivative at q = 1 exactly).
-    outer = -0.5 * (2.0 - q) ** 2 / jnp.where(q >= 1.0, q, 1.0)
-    f = jnp.where(q < 1.0, inner, jnp.where(q < 2.0, outer, 0.0))
+    # max(2 - q, 0) is the q >= 2 cut-off (value and derivative both 0 at q = 2, so the max's
+    # split derivative there does not matter): one select fewer per pair than a nested where,
+    # ~5 % of the fluid right-hand side. q >= 1 in the outer branch; the where keeps the unused
+    # lane finite for q -> 0 (and, unlike maximum, gives the full derivative at q = 1 exactly).
+    t = jnp.maximum(2.0 - q, 0.0)
+    outer = -0.5 * t * t / jnp.where(q >= 1.0, q, 1.0)
+    f = jnp.where(q < 1.0, inner, outer)
     return _cubic_norm(h, dim) / (h * h) * f
 
 

@@ -152,7 +152,8 @@ def make_sph_rhs(cfg, with_theta: bool = False):
         eps_pad = fluid.pad(porosity, 1.0) if porosity is not None else None
 
         def fluid_rows(rows, idx_rows):
-            """Eqs. 6–7 for a block of fluid rows: (acc_0, ..., acc_{d-1}, dρ̄/dt[, θ_0, ...]), each [B]."""
+            """Eqs. 6–7 for a block of fluid rows: (acc_0, ..., acc_{d-1}, dρ̄/dt[, θ_0, ...]), each [B].
+            Every pair term [B, K] goes into one fluid.pair_sums reduction (one fused loop)."""
             if porosity is None:
                 pos_a, vel_a, rho_a, prho_a = rows
             else:
@@ -162,37 +163,43 @@ def make_sph_rhs(cfg, with_theta: bool = False):
             rho_b = rho_pad[idx_rows]
             m_b = mass_of(idx_rows)
             vol_b = m_b / rho_b
-            drho, v_dot_x = fluid.continuity_rate(rho_a, vol_b, geom, dv)
+            cont, v_dot_x = fluid.continuity_terms(vol_b, geom, dv)
             factors = fluid.pair_factors(geom, rho_a, rho_b, h)
-            if fm.density_diffusion == "molteni":
+            terms = [cont]  # Σ cont -> dρ̄/dt / ρ̄_a
+            diffusion = fm.density_diffusion == "molteni"
+            if diffusion:
                 if porosity is None:
-                    drho = drho + fluid.density_diffusion_rate(rho_a, rho_b, vol_b, geom, factors, h, c0, fp.delta)
+                    terms.append(fluid.density_diffusion_terms(rho_a, rho_b, vol_b, geom, factors))
                 else:
                     # Diffuse the actual density ρ = ρ̄/ε, not ρ̄: ρ̄ varies with the porosity field
                     # of a still fluid, and smoothing it would create pressure where there is none.
-                    eps_a = eps_rows
-                    drho = drho + eps_a * fluid.density_diffusion_rate(
-                        rho_a / eps_a, rho_b / eps_pad[idx_rows], vol_b, geom, factors, h, c0, fp.delta)
+                    terms.append(fluid.density_diffusion_terms(rho_a / eps_rows, rho_b / eps_pad[idx_rows], vol_b,
+                                                               geom, factors))
             # Eq. 7: −Σ_b m_b (P_a/ρ̄_a² + P_b/ρ̄_b² + π_ab) ∇_a W_ab (+ viscous term)
             coef = prho_a[:, None] + prho_pad[idx_rows]
             visc = None
             if fm.viscosity is not None:
                 visc = m_b * fluid.laminar_viscosity_coefficient(fm.viscosity, geom, factors, rho_a, rho_b, fp.mu)
-            theta = ()
+
+            def momentum(c):  # Σ_b c_ab x_ab (+ Σ_b visc_ab v_ab) per dimension, as pair terms
+                t = [c * geom.dx[d] for d in range(dim)]
+                return t if visc is None else [t[d] + visc * dv[d] for d in range(dim)]
+
             if with_theta:
                 # eq. 26: pressure and laminar viscous parts only
-                p_coef = -m_b * coef * geom.grad
-                theta = [jnp.sum(p_coef * geom.dx[d], axis=1) for d in range(dim)]
-                if visc is not None:
-                    theta = [theta[d] + jnp.sum(visc * dv[d], axis=1) for d in range(dim)]
-                theta = tuple(theta)
+                terms += momentum(-m_b * coef * geom.grad)
             if fm.artificial_viscosity:
                 coef = coef + fluid.artificial_viscosity(v_dot_x, factors, h, c0, fp.alpha, fp.beta)
-            coef = -m_b * coef * geom.grad
-            acc = [jnp.sum(coef * geom.dx[d], axis=1) for d in range(dim)]
-            if visc is not None:
-                acc = [acc[d] + jnp.sum(visc * dv[d], axis=1) for d in range(dim)]
-            return tuple(acc) + (drho,) + theta
+            terms += momentum(-m_b * coef * geom.grad)
+            sums = fluid.pair_sums(terms)
+            drho = rho_a * sums[0]
+            if diffusion:
+                kd = fp.delta * h * c0
+                drho = drho + (kd * sums[1] if porosity is None else eps_rows * (kd * sums[1]))
+            k = 1 + diffusion
+            theta = tuple(sums[k:k + dim]) if with_theta else ()
+            acc = tuple(sums[-dim:])
+            return acc + (drho,) + theta
 
         rows = (position[:nf], velocity[:nf], density[:nf], p_rho2[:nf])
         if porosity is not None:
