@@ -124,9 +124,10 @@ def measure(n_fluid: int, steps: int | None = None, dtype: str = "float32", forc
     # After a reallocation the counter restarts at 0.
     rebuilds = int(nbrs.rebuilds) - rebuilds0 if tries2 == 1 else int(nbrs.rebuilds)
 
-    rhs = jax.jit(make_rhs(cfg))
+    # compiled as the rollout is (integrate.jit_tuned), so the split matches the step
+    rhs = integrate.jit_tuned()(make_rhs(cfg))
     forces_ms = _mean_ms(rhs, (params, state, nbrs), force_calls)
-    rebuild = jax.jit(lambda position, nb: neighbors.update_sph(cfg, position, nb._replace(
+    rebuild = integrate.jit_tuned()(lambda position, nb: neighbors.update_sph(cfg, position, nb._replace(
         reference=nb.reference + 1e3)))
     rebuild_ms = _mean_ms(rebuild, (state.position, nbrs), rebuild_calls)
 

@@ -129,6 +129,40 @@ def check_state(cfg, state) -> None:
                              f"of shape {want}, got {None if state.solid is None else state.solid.stress.shape}")
 
 
+# ---- compilation ------------------------------------------------------------------
+
+# XLA:CPU code generation for the compiled programs (docs/design.md §4). The fused pair loop of
+# physics.make_sph_rhs ends in a row reduction over the K neighbours; the legacy loop emitters
+# vectorise it across 8 rows at a time, the default (MLIR) fusion emitters emit it as scalar code:
+# the dam-break right-hand side ran 0.65× and the whole step 0.69× the default's time with them
+# (20k fluid particles, 2-core CPU). Results differ only by the order of float additions. Other
+# backends compile without options.
+CPU_COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+
+
+def jit_tuned(**jit_kwargs):
+    """``jax.jit(fun, **jit_kwargs)`` compiled with :data:`CPU_COMPILER_OPTIONS` when the default
+    backend is the CPU (decided at the first call, so importing jaxsph initialises no backend).
+    Called under a trace (inside another jit, grad or vmap) it is a plain nested jit: JAX takes
+    compiler options only at the top level, where the outer program's apply."""
+    def wrap(fun):
+        jitted = {}
+
+        @functools.wraps(fun)
+        def call(*args, **kwargs):
+            nested = any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves((args, kwargs)))
+            key = "nested" if nested else "top"
+            f = jitted.get(key)
+            if f is None:
+                opts = CPU_COMPILER_OPTIONS if not nested and jax.default_backend() == "cpu" else None
+                f = jitted[key] = jax.jit(fun, compiler_options=opts, **jit_kwargs)
+            return f(*args, **kwargs)
+
+        return call
+
+    return wrap
+
+
 # ---- one step --------------------------------------------------------------------
 
 _TRACES = {"rollout": 0}
@@ -259,8 +293,7 @@ def default_save(params, state: State) -> dict:
     return out
 
 
-@functools.partial(jax.jit, static_argnames=("cfg", "n_frames", "steps_per_frame", "save_fn", "checkpoint",
-                                             "member_axis"))
+@jit_tuned(static_argnames=("cfg", "n_frames", "steps_per_frame", "save_fn", "checkpoint", "member_axis"))
 def rollout(cfg, params, state, nbrs, n_frames: int, steps_per_frame: int,
             save_fn: Callable = default_save, checkpoint: bool = False, member_axis=None):
     """Advance ``n_frames × steps_per_frame`` steps; return ``(state, nbrs, frames)``.
@@ -289,7 +322,7 @@ def rollout(cfg, params, state, nbrs, n_frames: int, steps_per_frame: int,
     return state, nbrs, frames
 
 
-@functools.partial(jax.jit, static_argnames=("cfg",))
+@jit_tuned(static_argnames=("cfg",))
 def evaluate_rates(cfg, params, state, nbrs):
     """State with the accelerations (and density rates) of its own positions and velocities."""
     rates = make_rhs(cfg)(params, state, nbrs)
