@@ -131,13 +131,15 @@ def check_state(cfg, state) -> None:
 
 # ---- compilation ------------------------------------------------------------------
 
-# XLA:CPU code generation for the compiled programs (docs/design.md §4). The fused pair loop of
-# physics.make_sph_rhs ends in a row reduction over the K neighbours; the legacy loop emitters
-# vectorise it across 8 rows at a time, the default (MLIR) fusion emitters emit it as scalar code:
-# the dam-break right-hand side ran 0.65× and the whole step 0.69× the default's time with them
-# (20k fluid particles, 2-core CPU). Results differ only by the order of float additions. Other
-# backends compile without options.
-CPU_COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+# XLA:CPU code generation for the compiled programs (docs/design.md §4). The pair loops of
+# physics.make_sph_rhs end in row reductions over the K neighbours. The legacy loop emitters
+# vectorise such a reduction across 8 rows at a time; the default (MLIR) fusion emitters emit it as
+# scalar code. And a plain jnp.sum is by default handed to a YNNPACK reduce, which cannot fuse the
+# work that produces its [R, K] input, so the input is materialised first. With both off the
+# dam-break right-hand side ran 0.49× the default's time (20k fluid particles, 2-core CPU; 0.65×
+# from the emitters, 0.76× of the rest from YNNPACK). Results differ only by the order of float
+# additions. Other backends compile without options.
+CPU_COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False, "xla_cpu_experimental_ynn_fusion_type": ""}
 
 
 def jit_tuned(**jit_kwargs):

@@ -54,7 +54,7 @@ def cubic_spline_w(r2, h, dim=2):
 
 def cubic_spline_grad_factor(r2, h, dim=2):
     """(1/r) dW/dr of eq. 3: a_d/h² (-2 + 3q/2) for q < 1, -a_d (2-q)²/(2 h² q) for 1 <= q < 2."""
-    q = jnp.sqrt(r2) / h
+    q = jnp.sqrt(r2) * (1.0 / h)  # a multiply, not a division per pair
     inner = -2.0 + 1.5 * q
     # max(2 - q, 0) is the q >= 2 cut-off (value and derivative both 0 at q = 2, so the max's
     # split derivative there does not matter): one select fewer per pair than a nested where,
@@ -84,7 +84,7 @@ def wendland_c2_w(r2, h, dim=2):
 
 def wendland_c2_grad_factor(r2, h, dim=2):
     """(1/r) dW/dr = -5 a_d/h² (1 - q/2)³."""
-    q = jnp.sqrt(r2) / h
+    q = jnp.sqrt(r2) * (1.0 / h)
     t = jnp.maximum(1.0 - 0.5 * q, 0.0)
     return -5.0 * _wendland_norm(h, dim) / (h * h) * t ** 3
 

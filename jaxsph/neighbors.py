@@ -1,20 +1,21 @@
 """Neighbour searches — the only module that imports ``jax_md.partition``.
 
-Two searches, both on jax-md cell lists:
+Three searches:
 
 * **SPH–SPH** at radius 2h + skin: a Dense list ``idx [N, K]`` (padded with N)
-  from a jax-md cell list of cell size >= 2h + skin. It is rebuilt inside the
-  compiled step only when some particle has moved more than skin/2 since the
-  last build (Verlet skin).
+  built from the cell-sorted particle order on a grid of cells of side >= (2h + skin)/2
+  (:func:`_build_sph`; no jax-md). It is rebuilt inside the compiled step only when
+  some particle has moved more than skin/2 since the last build (Verlet skin).
 * **SPH-to-points** at radius 2h_c + skin: for a point set (DEM particle
   centres, later issues) the SPH particles within reach, ``idx [M, Kc]``
   (padded with N). jax-md has no cross list, so we query a jax-md cell list of
   the SPH positions (cell size >= 2h_c + skin) with the points' cells and
   their 3^d neighbours.
+* **DEM–DEM** on a jax-md cell list of the disks.
 
-Overflow (more neighbours than the capacity K, or a full cell) never drops a
-pair silently: it sets a flag that the host checks once per scan chunk
-(:func:`overflowed`), and the driver recomputes the chunk with more capacity.
+Overflow (more neighbours than the capacity K, or more candidates than a cell
+buffer holds) never drops a pair silently: it sets a flag that the host checks once
+per scan chunk (:func:`overflowed`), and the driver recomputes the chunk with more capacity.
 
 Layout choice (measured on a 2-core CPU, see docs/design.md §4): Dense [N, K]
 with every scalar field gathered into its own [N, K] array. The gathers live
@@ -22,6 +23,7 @@ in the terms' helpers, so a Sparse layout could be swapped in here alone.
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
 import itertools
 import math
@@ -144,11 +146,117 @@ def _max_candidates(cfg, cells) -> int:
 
 # ---- SPH–SPH ------------------------------------------------------------------
 
+STRIP_REACH = 2  # SPH–SPH grid cells have sides >= cutoff / STRIP_REACH: pairs lie within ±2 cells
+
+
+class _StripGrid(NamedTuple):
+    """Static cell grid of the SPH–SPH search (hashable, cached per scene): cells of side
+    >= cutoff / reach, flat index x-fastest, so the 2·reach + 1 cells of a row along x are
+    contiguous in the cell-sorted particle order (a *strip*)."""
+
+    cells_per_side: tuple
+    cell_size: tuple
+    reach: int
+    cutoff: float  # pair radius incl. skin [m]
+    skin: float
+
+
+@functools.lru_cache(maxsize=64)
+def _strip_grid(box: tuple, radius: float, skin: float, reach: int = STRIP_REACH) -> _StripGrid:
+    cutoff = radius + skin
+    box_np = np.asarray(box, dtype=np.float64)
+    if np.any(box_np < 3 * cutoff):
+        raise ValueError(f"box = {box}: must be >= 3 x the search cutoff {cutoff} per side")
+    cells_per_side = np.floor(box_np * reach / cutoff).astype(int)
+    return _StripGrid(tuple(int(c) for c in cells_per_side), tuple(float(c) for c in box_np / cells_per_side),
+                      reach, cutoff, skin)
+
+
+@functools.partial(jax.tree_util.register_dataclass, data_fields=["did_buffer_overflow"],
+                   meta_fields=["cell_capacity"])
+@dataclasses.dataclass(frozen=True)
+class StripCells:
+    """What the SPH–SPH list keeps of its cell grid (named like jax-md's CellList fields).
+
+    cell_capacity        static int: candidate slots per particle, i.e. room for every particle in
+                         the (2·reach + 1)^d cells around its own (a changed value recompiles)
+    did_buffer_overflow  [] bool: at the last build some particle had more candidates than that
+    """
+
+    did_buffer_overflow: jnp.ndarray
+    cell_capacity: int
+
+
+def _strips(grid: _StripGrid, position):
+    """Cell-sorted order of the particles and, for each particle, its strips in that order.
+
+    Returns ``(order [N], start [N, S], length [N, S])``: ``order[start + i]``, i < length, are the
+    particles of strip j (S = (2·reach + 1)^(d-1) strips: the rows of 2·reach + 1 cells along x
+    around the particle's cell, one for each offset of its other cell coordinates; cut at the box
+    edge). Positions outside the box count in the edge cells (they are flagged elsewhere).
+    """
+    n, dim = position.shape
+    cps, m = grid.cells_per_side, grid.reach
+    cps_arr = jnp.asarray(cps, jnp.int32)
+    cell = jnp.floor(position / jnp.asarray(grid.cell_size, position.dtype)).astype(jnp.int32)
+    cell = jnp.clip(cell, 0, cps_arr - 1)  # [N, d]
+    mult = [int(np.prod(cps[:d])) for d in range(dim)]
+    flat = sum(cell[:, d] * mult[d] for d in range(dim))
+    order = jnp.argsort(flat).astype(jnp.int32)
+    # first sorted position of every cell: an exclusive running count (one scatter-add of N)
+    counts = jnp.zeros((int(np.prod(cps)),), jnp.int32).at[flat].add(1)
+    first = jnp.concatenate([jnp.zeros((1,), jnp.int32), jnp.cumsum(counts, dtype=jnp.int32)])
+    x_lo = jnp.maximum(cell[:, 0] - m, 0)
+    x_hi = jnp.minimum(cell[:, 0] + m, cps[0] - 1) + 1
+    starts, lengths = [], []
+    for offset in itertools.product(range(-m, m + 1), repeat=dim - 1):
+        row, inside = 0, jnp.ones((n,), bool)
+        for d, o in enumerate(offset, start=1):
+            c = cell[:, d] + o
+            inside = inside & (c >= 0) & (c < cps[d])
+            row = row + jnp.clip(c, 0, cps[d] - 1) * mult[d]
+        lo = first[row + x_lo]
+        starts.append(lo)
+        lengths.append(jnp.where(inside, first[row + x_hi] - lo, 0))
+    return order, jnp.stack(starts, axis=1), jnp.stack(lengths, axis=1)
+
+
+@functools.partial(jax.jit, static_argnames=("grid", "capacity", "cell_capacity"))
+def _build_sph(grid: _StripGrid, position, capacity, cell_capacity):
+    """SPH–SPH list from the cell-sorted strips: ``(idx [N, capacity], count [N], candidates [N])``.
+
+    Why not jax-md's cell list (still used by the other searches): its cells of side >= cutoff
+    give 3^d × cell capacity candidates per particle (180 at 20k dam-break particles) and its
+    update and candidate gathers cost 2/3 of a rebuild. Cells of side >= cutoff/2 cover the
+    cutoff disc with 5 strips of 5 cells (6.25 cutoff² instead of 9), and slot i of a particle's
+    candidates is found by arithmetic on its strips' starts and lengths, so every candidate slot
+    holds a real candidate up to the particle's own total (~81 of ``cell_capacity`` ~100). Rows
+    with more than ``cell_capacity`` candidates keep the first ones; ``candidates`` tells.
+    """
+    n, dim = position.shape
+    order, start, length = _strips(grid, position)
+    before = jnp.cumsum(length, axis=1) - length  # candidates in the earlier strips [N, S]
+    total = before[:, -1] + length[:, -1]
+    k = jnp.arange(cell_capacity, dtype=jnp.int32)[None, :]
+    slot = start[:, :1] + k  # position in the sorted order of candidate k
+    for j in range(1, start.shape[1]):
+        slot = jnp.where(k >= before[:, j:j + 1], start[:, j:j + 1] - before[:, j:j + 1] + k, slot)
+    valid = k < total[:, None]
+    slot = jnp.where(valid, slot, 0)
+    # one gather per coordinate column: element gathers of [N] columns beat row gathers of [N, d]
+    r2 = sum((position[:, d:d + 1] - position[order, d][slot]) ** 2 for d in range(dim))
+    rank = jnp.zeros((n,), jnp.int32).at[order].set(jnp.arange(n, dtype=jnp.int32))  # own sorted position
+    mask = valid & (r2 < grid.cutoff * grid.cutoff) & (slot != rank[:, None])
+    slot, count = _compact(mask, slot, capacity, n)
+    idx = jnp.concatenate([order, jnp.full((1,), n, jnp.int32)])[slot]
+    return idx, count, total
+
+
 class SphNeighbors(NamedTuple):
     """SPH–SPH Dense list at radius 2h + skin.
 
     idx        [N, K] int32 neighbour ids (self excluded), padded with N
-    cells      jax-md CellList of the positions at the last build
+    cells      :class:`StripCells`: the candidate capacity of the builds and their overflow bit
     reference  [N, d] positions at the last build (Verlet criterion)
     overflow   []     bool: some row or cell ran out of capacity since allocation
     rebuilds   []     int32: how many times the list was rebuilt since allocation
@@ -161,8 +269,8 @@ class SphNeighbors(NamedTuple):
     rebuilds: jnp.ndarray
 
 
-def _sph_search(cfg) -> _CellSearch:
-    return _cell_search(tuple(float(b) for b in cfg.box), SUPPORT * cfg.h, cfg.verlet_skin)
+def _sph_grid(cfg) -> _StripGrid:
+    return _strip_grid(tuple(float(b) for b in cfg.box), SUPPORT * cfg.h, cfg.verlet_skin)
 
 
 def occupancy(idx) -> int:
@@ -176,6 +284,16 @@ def _cell_occupancy(search: _CellSearch, position) -> int:
     return int(np.bincount(hashes).max()) if len(hashes) else 0
 
 
+@functools.partial(jax.jit, static_argnames=("grid",))
+def _strip_totals(grid: _StripGrid, position):
+    return jnp.sum(_strips(grid, position)[2], axis=1)
+
+
+def _sph_candidates(grid: _StripGrid, position) -> int:
+    """Largest number of SPH–SPH candidates of one particle (host side)."""
+    return int(jnp.max(_strip_totals(grid, jnp.asarray(position)))) if len(position) else 0
+
+
 def _allocate_cells(search: _CellSearch, position, cell_capacity: int | None):
     cells = search.cell_fns.allocate(position)
     if cell_capacity is not None and cell_capacity != cells.cell_capacity:
@@ -183,39 +301,45 @@ def _allocate_cells(search: _CellSearch, position, cell_capacity: int | None):
     return cells
 
 
+CELL_HEADROOM = 1.25  # default candidate capacity: 1.25 × the current maximum (jax-md's cell default)
+
+
 def allocate_sph(cfg, position, capacity: int | None = None, headroom: float = 1.1,
                  cell_capacity: int | None = None) -> SphNeighbors:
     """Build the SPH–SPH list on the host.
 
     capacity: K; default ``cfg.nbr_capacity`` or ``ceil(headroom × current occupancy) + 2``.
-    cell_capacity: particles per cell of the cell list; default jax-md's estimate (1.25 × the
-    current maximum). Changing either recompiles the scene.
+    cell_capacity: candidate slots per particle (:class:`StripCells`); default ``CELL_HEADROOM``
+    × the current maximum. Changing either recompiles the scene.
     """
-    search = _sph_search(cfg)
+    grid = _sph_grid(cfg)
     position = jnp.asarray(position)
-    cells = _allocate_cells(search, position, cell_capacity)
-    _, count = _build(search, cells, position, position, _max_candidates(cfg, cells), exclude_self=True)
+    need = _sph_candidates(grid, position)
+    if cell_capacity is None:
+        cell_capacity = int(math.ceil(CELL_HEADROOM * need))
+    cell_capacity = max(int(cell_capacity), 1)
+    _, count, _ = _build_sph(grid, position, cell_capacity, cell_capacity)
     occ = int(jnp.max(count))
     if capacity is None:
         capacity = cfg.nbr_capacity or int(math.ceil(headroom * occ)) + 2
     capacity = max(int(capacity), occ, 1)
-    idx, _ = _build(search, cells, position, position, capacity, exclude_self=True)
-    return SphNeighbors(idx, cells, position, jnp.asarray(cells.did_buffer_overflow), jnp.zeros((), jnp.int32))
+    idx, _, _ = _build_sph(grid, position, capacity, cell_capacity)
+    over = jnp.asarray(need > cell_capacity)
+    return SphNeighbors(idx, StripCells(over, cell_capacity), position, over, jnp.zeros((), jnp.int32))
 
 
 def reallocate_sph(cfg, nbrs: SphNeighbors, position, seen_positions, growth: float = 1.15) -> SphNeighbors:
-    """After an overflow: a fresh list at ``position`` whose neighbour and cell capacities cover
-    every configuration in ``seen_positions`` (e.g. the chunk's start and its overflowed end)
+    """After an overflow: a fresh list at ``position`` whose neighbour and candidate capacities
+    cover every configuration in ``seen_positions`` (e.g. the chunk's start and its overflowed end)
     with ``growth`` headroom, and strictly exceed the capacities that overflowed."""
-    search = _sph_search(cfg)
+    grid = _sph_grid(cfg)
     need_k, need_cell = nbrs.idx.shape[1] + 1, nbrs.cells.cell_capacity + 1
     for pos in seen_positions:
         pos = jnp.asarray(pos)
-        cell_occ = _cell_occupancy(search, pos)
-        cells = _allocate_cells(search, pos, max(nbrs.cells.cell_capacity, cell_occ))
-        _, count = _build(search, cells, pos, pos, _max_candidates(cfg, cells), exclude_self=True)
+        cand = _sph_candidates(grid, pos)
+        _, count, _ = _build_sph(grid, pos, max(cand, 1), max(cand, 1))
         need_k = max(need_k, int(jnp.max(count)))
-        need_cell = max(need_cell, cell_occ)
+        need_cell = max(need_cell, cand)
     return allocate_sph(cfg, position, int(math.ceil(growth * need_k)),
                         cell_capacity=int(math.ceil(growth * need_cell)))
 
@@ -231,17 +355,18 @@ def _across_members(moved2, axis_name):
 def update_sph(cfg, position, nbrs: SphNeighbors, axis_name=None) -> SphNeighbors:
     """Jit-safe Verlet update: rebuild at fixed capacities only when some particle has moved
     more than skin/2 since the last build (then no pair within 2h can be missing)."""
-    search = _sph_search(cfg)
+    grid = _sph_grid(cfg)
     capacity = nbrs.idx.shape[1]
+    cell_capacity = nbrs.cells.cell_capacity
 
     def rebuild(_):
-        cells = search.cell_fns.update(position, nbrs.cells)
-        idx, count = _build(search, cells, position, position, capacity, exclude_self=True)
-        overflow = nbrs.overflow | cells.did_buffer_overflow | jnp.any(count > capacity)
-        return SphNeighbors(idx, cells, position, overflow, nbrs.rebuilds + 1)
+        idx, count, candidates = _build_sph(grid, position, capacity, cell_capacity)
+        cell_over = jnp.any(candidates > cell_capacity)
+        overflow = nbrs.overflow | cell_over | jnp.any(count > capacity)
+        return SphNeighbors(idx, StripCells(cell_over, cell_capacity), position, overflow, nbrs.rebuilds + 1)
 
     moved2 = _across_members(jnp.max(jnp.sum((position - nbrs.reference) ** 2, axis=1)), axis_name)
-    return jax.lax.cond(moved2 > (0.5 * search.skin) ** 2, rebuild, lambda _: nbrs, None)
+    return jax.lax.cond(moved2 > (0.5 * grid.skin) ** 2, rebuild, lambda _: nbrs, None)
 
 
 def overflowed(nbrs) -> jnp.ndarray:

@@ -20,6 +20,7 @@ BOX = 1.5
 H = 0.06  # cutoff 2h + 0.25h = 0.135 -> 11 cells per side
 H_C = 0.08  # point radius 2h_c + skin = 0.175
 N_LATTICE = 16  # 16 x 16 lattice at spacing 0.05 on [0.1, 0.9]^2
+CANDIDATES = 120  # SPH–SPH candidate slots per particle where a test fixes them
 
 
 def _cfg(n):
@@ -56,7 +57,7 @@ def lattice(n=N_LATTICE, spacing=0.05, x0=0.1):
 
 def cluster(n=31, centre=1.295, radius=0.02):
     """n particles within 0.02 m of (1.295, 1.295), all in one search cell: every one of them has
-    n - 1 neighbours, and their cell holds n particles (jax-md sizes its cell buffer 1.25 n)."""
+    n - 1 neighbours, and their cell holds n particles."""
     ang = np.linspace(0, 2 * np.pi, n - 1, endpoint=False)
     return np.concatenate([[[centre, centre]], centre + radius * np.stack([np.cos(ang), np.sin(ang)], 1)])
 
@@ -75,13 +76,13 @@ def jittered():
 
 
 def test_sph_pairs_random_positions():
-    """225 uniform random positions over the box, including both box edges (jax-md's cell list
-    wraps at the edge: wrapped candidates must be pruned, none may be missing), plus the 31-particle
+    """225 uniform random positions over the box, including both box edges (the strips are cut at
+    the edge: none may be missing there, nor wrap to the far side), plus the 31-particle
     cluster (so that the list's shapes match the compressing-block test's and compile once)."""
     rng = np.random.default_rng(3)
     pos = rng.uniform(0.0, BOX, (225, 2))
     pos[:10, 0] = rng.uniform(0.0, 0.02, 10)  # particles at the left edge ...
-    pos[10:20, 0] = rng.uniform(BOX - 0.02, BOX - 1e-9, 10)  # ... and the right edge (wrap-around cells)
+    pos[10:20, 0] = rng.uniform(BOX - 0.02, BOX - 1e-9, 10)  # ... and the right edge
     near = np.linalg.norm(pos - 1.295, axis=1) < 0.3
     pos[near, 0] -= 0.6  # keep the random particles out of the cluster's reach
     pos = np.concatenate([pos, cluster()])
@@ -149,9 +150,9 @@ def test_verlet_skin_rule(jittered):
 @pytest.fixture(scope="module")
 def compressing_block():
     """15 x 15 lattice (interior occupancy 20 at cutoff 2.7 spacings) plus the 31-particle cluster
-    in one far cell (occupancy 30), which sizes the cell buffer (31 x 1.25) above what the lattice
-    needs after a 0.8 compression: compressing the lattice then overflows the neighbour rows, not
-    the cells."""
+    in one far cell (occupancy 30, which sets K). The test gives the list CANDIDATES candidate
+    slots, above what the lattice needs after a 0.8 compression (~72): compressing the lattice then
+    overflows the neighbour rows, not the candidate buffer."""
     rng = np.random.default_rng(9)
     block = lattice(15) + rng.uniform(-1e-4, 1e-4, (225, 2))
     pos = np.concatenate([block, cluster()])
@@ -165,7 +166,7 @@ def test_overflow_flag_when_block_compresses(compressing_block):
     """Tight capacity K = current occupancy (30); compressing the block by 0.8 raises the lattice's
     occupancy (brute force) above K: update_sph inside jit must set the overflow flag (no silent drop)."""
     cfg, pos, compressed = compressing_block
-    nbrs = neighbors.allocate_sph(cfg, jnp.asarray(pos), capacity=1)  # raised to the occupancy
+    nbrs = neighbors.allocate_sph(cfg, jnp.asarray(pos), capacity=1, cell_capacity=CANDIDATES)  # K: the occupancy
     k = nbrs.idx.shape[1]
     assert k == 30 and not bool(neighbors.overflowed(nbrs))
     need = max(np.bincount([i for i, _ in brute_pairs(compressed, cfg.cutoff)]))
@@ -179,8 +180,8 @@ def test_overflow_flag_when_block_compresses(compressing_block):
 
 def test_run_recovers_from_overflow(dam_break_runs):
     """integrate.run of 200 dam-break steps from K = the initial occupancy (20): the collapsing
-    column overflows the neighbour rows and, near the end, jax-md's cell buffer (sized from the
-    start positions); each overflowed chunk is recomputed with larger capacities and the run
+    column overflows the neighbour rows (and may overflow the candidate buffer, sized from the
+    start positions); each overflowed chunk is recomputed with larger capacities (both grow) and the run
     completes. Reference: the same run started with the capacities the recovery ended with,
     which never overflows. No pair is ever dropped, so the final states agree to 1e-12 relative
     (only the order of exactly-zero padded terms in the pair sums differs).
@@ -191,7 +192,7 @@ def test_run_recovers_from_overflow(dam_break_runs):
     assert k0 == neighbors.occupancy(r["nb_tight"].idx)  # tight: K = the initial occupancy
     assert tight.recomputed_chunks >= 1
     assert tight.nbrs.idx.shape[1] > k0
-    assert tight.nbrs.cells.cell_capacity > r["nb_tight"].cells.cell_capacity  # the cell buffer grew too
+    assert tight.nbrs.cells.cell_capacity > r["nb_tight"].cells.cell_capacity  # the candidate buffer grew too
     assert ample.recomputed_chunks == 0
     assert int(r["nbrs0"].rebuilds) == int(tight.nbrs.rebuilds) + 1  # rebuilt at t = 0
     assert list_pairs(r["nbrs0"].idx, r["cfg"].n_sph) == list_pairs(r["nb_tight"].idx, r["cfg"].n_sph)
