@@ -187,6 +187,17 @@ class StripCells:
     cell_capacity: int
 
 
+def _cell_order(flat, n_cells: int):
+    """Particle ids [N] sorted by cell index ``flat`` [N] (ties by id). Where cell and id fit in one
+    int32 key (cell · 2^b + id) this is a sort of that key, ~0.3× the time of an argsort (whose
+    sort carries the ids as a second operand); otherwise an argsort."""
+    n = flat.shape[0]
+    bits = max(int(n - 1).bit_length(), 1)
+    if n_cells << bits <= 2 ** 31:
+        return jnp.sort(flat * (1 << bits) + jnp.arange(n, dtype=jnp.int32)) & ((1 << bits) - 1)
+    return jnp.argsort(flat).astype(jnp.int32)
+
+
 def _strips(grid: _StripGrid, position):
     """Cell-sorted order of the particles and, for each particle, its strips in that order.
 
@@ -202,7 +213,7 @@ def _strips(grid: _StripGrid, position):
     cell = jnp.clip(cell, 0, cps_arr - 1)  # [N, d]
     mult = [int(np.prod(cps[:d])) for d in range(dim)]
     flat = sum(cell[:, d] * mult[d] for d in range(dim))
-    order = jnp.argsort(flat).astype(jnp.int32)
+    order = _cell_order(flat, int(np.prod(cps)))
     # first sorted position of every cell: an exclusive running count (one scatter-add of N)
     counts = jnp.zeros((int(np.prod(cps)),), jnp.int32).at[flat].add(1)
     first = jnp.concatenate([jnp.zeros((1,), jnp.int32), jnp.cumsum(counts, dtype=jnp.int32)])
@@ -221,6 +232,24 @@ def _strips(grid: _StripGrid, position):
     return order, jnp.stack(starts, axis=1), jnp.stack(lengths, axis=1)
 
 
+BUILD_ROW_BLOCK = 1024  # rows per lax.map block of the SPH–SPH build: its [rows, candidates] arrays stay in cache
+
+
+def _map_row_blocks(fn, rows, block):
+    """``fn(*rows) -> tuple`` over blocks of ``block`` rows (lax.map), remainder rows in one call."""
+    r = rows[0].shape[0]
+    nb = r // block
+    if nb <= 1:
+        return fn(*rows)
+    cut = nb * block
+    out = jax.lax.map(lambda a: fn(*a), tuple(x[:cut].reshape((nb, block) + x.shape[1:]) for x in rows))
+    out = tuple(o.reshape((cut,) + o.shape[2:]) for o in out)
+    if cut == r:
+        return out
+    tail = fn(*(x[cut:] for x in rows))
+    return tuple(jnp.concatenate([a, b]) for a, b in zip(out, tail))
+
+
 @functools.partial(jax.jit, static_argnames=("grid", "capacity", "cell_capacity"))
 def _build_sph(grid: _StripGrid, position, capacity, cell_capacity):
     """SPH–SPH list from the cell-sorted strips: ``(idx [N, capacity], count [N], candidates [N])``.
@@ -237,18 +266,24 @@ def _build_sph(grid: _StripGrid, position, capacity, cell_capacity):
     order, start, length = _strips(grid, position)
     before = jnp.cumsum(length, axis=1) - length  # candidates in the earlier strips [N, S]
     total = before[:, -1] + length[:, -1]
-    k = jnp.arange(cell_capacity, dtype=jnp.int32)[None, :]
-    slot = start[:, :1] + k  # position in the sorted order of candidate k
-    for j in range(1, start.shape[1]):
-        slot = jnp.where(k >= before[:, j:j + 1], start[:, j:j + 1] - before[:, j:j + 1] + k, slot)
-    valid = k < total[:, None]
-    slot = jnp.where(valid, slot, 0)
-    # one gather per coordinate column: element gathers of [N] columns beat row gathers of [N, d]
-    r2 = sum((position[:, d:d + 1] - position[order, d][slot]) ** 2 for d in range(dim))
     rank = jnp.zeros((n,), jnp.int32).at[order].set(jnp.arange(n, dtype=jnp.int32))  # own sorted position
-    mask = valid & (r2 < grid.cutoff * grid.cutoff) & (slot != rank[:, None])
-    slot, count = _compact(mask, slot, capacity, n)
-    idx = jnp.concatenate([order, jnp.full((1,), n, jnp.int32)])[slot]
+    # one gather per coordinate column: element gathers of [N] columns beat row gathers of [N, d]
+    sorted_cols = tuple(position[order, d] for d in range(dim))
+    order_pad = jnp.concatenate([order, jnp.full((1,), n, jnp.int32)])
+    k = jnp.arange(cell_capacity, dtype=jnp.int32)[None, :]
+
+    def rows(pos_a, start_a, before_a, total_a, rank_a):
+        slot = start_a[:, :1] + k  # position in the sorted order of candidate k
+        for j in range(1, start_a.shape[1]):
+            slot = jnp.where(k >= before_a[:, j:j + 1], start_a[:, j:j + 1] - before_a[:, j:j + 1] + k, slot)
+        valid = k < total_a[:, None]
+        slot = jnp.where(valid, slot, 0)
+        r2 = sum((pos_a[:, d:d + 1] - sorted_cols[d][slot]) ** 2 for d in range(dim))
+        mask = valid & (r2 < grid.cutoff * grid.cutoff) & (slot != rank_a[:, None])
+        slot, count = _compact(mask, slot, capacity, n)
+        return order_pad[slot], count
+
+    idx, count = _map_row_blocks(rows, (position, start, before, total, rank), BUILD_ROW_BLOCK)
     return idx, count, total
 
 

@@ -25,6 +25,9 @@ from .eos import get_eos
 from .kernels import get_kernel
 
 ROW_BLOCK = 4096  # rows per lax.map block in the pair loops
+# The fluid's pair loop is one fused reduction per block (fluid.pair_sums): small blocks stay in
+# cache and still split across threads; 512 measured 0.93× the time of 4096 (20k dam break).
+FLUID_ROW_BLOCK = 512
 
 
 def make_pressure(cfg):
@@ -204,7 +207,7 @@ def make_sph_rhs(cfg, with_theta: bool = False):
         rows = (position[:nf], velocity[:nf], density[:nf], p_rho2[:nf])
         if porosity is not None:
             rows = rows + (porosity[:nf],)
-        out = map_rows(fluid_rows, rows, idx[:nf])
+        out = map_rows(fluid_rows, rows, idx[:nf], FLUID_ROW_BLOCK)
         acc_f = jnp.stack(out[:dim], axis=1)
         drho_f = out[dim]
         theta = jnp.stack(out[dim + 1:], axis=1) if with_theta else None
@@ -220,7 +223,8 @@ def make_sph_rhs(cfg, with_theta: bool = False):
             return (boundaries.dynamic_wall_density_rate(kernel, h, dim, pos_a, rho_a, pos_cols, vel_cols,
                                                          rho_pad, m_b, idx_rows),)
 
-        (drho_w,) = map_rows(wall_rows, (position[nf:nw_end], density[nf:nw_end]), idx[nf:nw_end])
+        (drho_w,) = map_rows(wall_rows, (position[nf:nw_end], density[nf:nw_end]), idx[nf:nw_end],
+                             FLUID_ROW_BLOCK)
         acc_w = jnp.zeros((nw_end - nf, dim), acc_f.dtype)
         return jnp.concatenate([acc_f, acc_w]), jnp.concatenate([drho_f, drho_w]), theta
 
