@@ -168,16 +168,16 @@ def make_sph_rhs(cfg, with_theta: bool = False):
             vol_b = m_b / rho_b
             cont, v_dot_x = fluid.continuity_terms(vol_b, geom, dv)
             factors = fluid.pair_factors(geom, rho_a, rho_b, h)
-            terms = [cont]  # Σ cont -> dρ̄/dt / ρ̄_a
-            diffusion = fm.density_diffusion == "molteni"
-            if diffusion:
+            drho_term = rho_a[:, None] * cont  # eq. 6
+            if fm.density_diffusion == "molteni":
+                kd = fp.delta * h * c0
                 if porosity is None:
-                    terms.append(fluid.density_diffusion_terms(rho_a, rho_b, vol_b, geom, factors))
+                    drho_term = drho_term + kd * fluid.density_diffusion_terms(rho_a, rho_b, vol_b, geom, factors)
                 else:
                     # Diffuse the actual density ρ = ρ̄/ε, not ρ̄: ρ̄ varies with the porosity field
                     # of a still fluid, and smoothing it would create pressure where there is none.
-                    terms.append(fluid.density_diffusion_terms(rho_a / eps_rows, rho_b / eps_pad[idx_rows], vol_b,
-                                                               geom, factors))
+                    drho_term = drho_term + (eps_rows * kd)[:, None] * fluid.density_diffusion_terms(
+                        rho_a / eps_rows, rho_b / eps_pad[idx_rows], vol_b, geom, factors)
             # Eq. 7: −Σ_b m_b (P_a/ρ̄_a² + P_b/ρ̄_b² + π_ab) ∇_a W_ab (+ viscous term)
             coef = prho_a[:, None] + prho_pad[idx_rows]
             visc = None
@@ -188,21 +188,12 @@ def make_sph_rhs(cfg, with_theta: bool = False):
                 t = [c * geom.dx[d] for d in range(dim)]
                 return t if visc is None else [t[d] + visc * dv[d] for d in range(dim)]
 
-            if with_theta:
-                # eq. 26: pressure and laminar viscous parts only
-                terms += momentum(-m_b * coef * geom.grad)
+            # eq. 26: pressure and laminar viscous parts only
+            theta = momentum(-m_b * coef * geom.grad) if with_theta else []
             if fm.artificial_viscosity:
                 coef = coef + fluid.artificial_viscosity(v_dot_x, factors, h, c0, fp.alpha, fp.beta)
-            terms += momentum(-m_b * coef * geom.grad)
-            sums = fluid.pair_sums(terms)
-            drho = rho_a * sums[0]
-            if diffusion:
-                kd = fp.delta * h * c0
-                drho = drho + (kd * sums[1] if porosity is None else eps_rows * (kd * sums[1]))
-            k = 1 + diffusion
-            theta = tuple(sums[k:k + dim]) if with_theta else ()
-            acc = tuple(sums[-dim:])
-            return acc + (drho,) + theta
+            # one output per rate (each costs an accumulator in the fused loop), in output order
+            return fluid.pair_sums(momentum(-m_b * coef * geom.grad) + [drho_term] + theta)
 
         rows = (position[:nf], velocity[:nf], density[:nf], p_rho2[:nf])
         if porosity is not None:
