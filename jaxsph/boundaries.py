@@ -18,7 +18,7 @@ def dynamic_wall_density_rate(kernel, h, dim, pos_a, rho_a, pos_cols, vel_cols, 
     """Eq. 6 for a block of wall rows (v_a = 0): dρ̄_a/dt = ρ̄_a Σ_b (m_b/ρ̄_b) (0 - v_b)·∇_a W_ab.  [B]."""
     geom = fluid.pair_geometry(kernel, h, dim, pos_a, pos_cols, idx_rows)
     dv = fluid.relative_velocity(None, vel_cols, idx_rows, dim, wall_rows=True)
-    rate, _ = fluid.continuity_rate(rho_a, m_b / rho_pad[idx_rows], geom, dv)
+    rate, _ = fluid.continuity_rate(rho_a, m_b / fluid.take(rho_pad, idx_rows), geom, dv)
     return rate
 
 

@@ -28,6 +28,16 @@ def pad(field, value=0.0):
     return jnp.concatenate([field, ghost], axis=0)
 
 
+def take(column, idx):
+    """``column[idx]`` for a padded per-particle column [N+1] and neighbour ids idx [R, K] in
+    [0, N]: a gather that skips NumPy's negative-index wrap and the bounds clamp (four integer
+    operations per pair and gather, ~6 % of the fluid pair loop); the ids are in range by
+    construction (neighbour lists pad with N, the ghost row)."""
+    dn = jax.lax.GatherDimensionNumbers(offset_dims=(), collapsed_slice_dims=(0,), start_index_map=(0,))
+    return jax.lax.gather(column, idx[..., None], dn, slice_sizes=(1,),
+                          mode=jax.lax.GatherScatterMode.PROMISE_IN_BOUNDS)
+
+
 def pair_sums(terms):
     """Σ_b of each per-pair term: tuple of [R, K] -> tuple of [R], as ONE variadic reduction.
 
@@ -70,7 +80,7 @@ def _dot(a, b):
 
 
 def pair_geometry(kernel, h, dim, pos_rows, pos_pad_cols, idx) -> PairGeometry:
-    dx = tuple(pos_rows[:, d:d + 1] - pos_pad_cols[d][idx] for d in range(dim))
+    dx = tuple(pos_rows[:, d:d + 1] - take(pos_pad_cols[d], idx) for d in range(dim))
     r2 = _dot(dx, dx)
     return PairGeometry(dx, r2, kernel.grad_factor(r2, h, dim))
 
@@ -78,8 +88,8 @@ def pair_geometry(kernel, h, dim, pos_rows, pos_pad_cols, idx) -> PairGeometry:
 def relative_velocity(vel_rows, vel_pad_cols, idx, dim, wall_rows=False):
     """v_a - v_b per dimension; rows with v_a = 0 (walls) skip the row term."""
     if wall_rows:
-        return tuple(-vel_pad_cols[d][idx] for d in range(dim))
-    return tuple(vel_rows[:, d:d + 1] - vel_pad_cols[d][idx] for d in range(dim))
+        return tuple(-take(vel_pad_cols[d], idx) for d in range(dim))
+    return tuple(vel_rows[:, d:d + 1] - take(vel_pad_cols[d], idx) for d in range(dim))
 
 
 def continuity_terms(vol_b, geom: PairGeometry, dv):

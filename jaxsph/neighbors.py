@@ -235,6 +235,13 @@ def _strips(grid: _StripGrid, position):
 BUILD_ROW_BLOCK = 1024  # rows per lax.map block of the SPH–SPH build: its [rows, candidates] arrays stay in cache
 
 
+def _take(column, idx):
+    """``column[idx]`` for ids known to be in range: no negative-index wrap, no clamp."""
+    dn = jax.lax.GatherDimensionNumbers(offset_dims=(), collapsed_slice_dims=(0,), start_index_map=(0,))
+    return jax.lax.gather(column, idx[..., None], dn, slice_sizes=(1,),
+                          mode=jax.lax.GatherScatterMode.PROMISE_IN_BOUNDS)
+
+
 def _map_row_blocks(fn, rows, block):
     """``fn(*rows) -> tuple`` over blocks of ``block`` rows (lax.map), remainder rows in one call."""
     r = rows[0].shape[0]
@@ -278,10 +285,10 @@ def _build_sph(grid: _StripGrid, position, capacity, cell_capacity):
             slot = jnp.where(k >= before_a[:, j:j + 1], start_a[:, j:j + 1] - before_a[:, j:j + 1] + k, slot)
         valid = k < total_a[:, None]
         slot = jnp.where(valid, slot, 0)
-        r2 = sum((pos_a[:, d:d + 1] - sorted_cols[d][slot]) ** 2 for d in range(dim))
+        r2 = sum((pos_a[:, d:d + 1] - _take(sorted_cols[d], slot)) ** 2 for d in range(dim))
         mask = valid & (r2 < grid.cutoff * grid.cutoff) & (slot != rank_a[:, None])
         slot, count = _compact(mask, slot, capacity, n)
-        return order_pad[slot], count
+        return _take(order_pad, slot), count
 
     idx, count = _map_row_blocks(rows, (position, start, before, total, rank), BUILD_ROW_BLOCK)
     return idx, count, total

@@ -144,7 +144,7 @@ def make_sph_rhs(cfg, with_theta: bool = False):
             mass_of = lambda ids: neighbour_mass(cfg, masses, ids)  # noqa: E731
         else:
             mass_pad = fluid.pad(mass)
-            mass_of = lambda ids: mass_pad[ids]  # noqa: E731
+            mass_of = lambda ids: fluid.take(mass_pad, ids)  # noqa: E731
         p_rho2 = pressure_fn(params, density, porosity) / (density * density)
         # One padded copy per scalar field; each is gathered into its own [B, K] array.
         pos_cols = tuple(fluid.pad(position[:, d], fluid.GHOST_DISTANCE) for d in range(dim))
@@ -163,7 +163,7 @@ def make_sph_rhs(cfg, with_theta: bool = False):
                 pos_a, vel_a, rho_a, prho_a, eps_rows = rows
             geom = fluid.pair_geometry(kernel, h, dim, pos_a, pos_cols, idx_rows)
             dv = fluid.relative_velocity(vel_a, vel_cols, idx_rows, dim)
-            rho_b = rho_pad[idx_rows]
+            rho_b = fluid.take(rho_pad, idx_rows)
             m_b = mass_of(idx_rows)
             vol_b = m_b / rho_b
             cont, v_dot_x = fluid.continuity_terms(vol_b, geom, dv)
@@ -177,9 +177,9 @@ def make_sph_rhs(cfg, with_theta: bool = False):
                     # Diffuse the actual density ρ = ρ̄/ε, not ρ̄: ρ̄ varies with the porosity field
                     # of a still fluid, and smoothing it would create pressure where there is none.
                     drho_term = drho_term + (eps_rows * kd)[:, None] * fluid.density_diffusion_terms(
-                        rho_a / eps_rows, rho_b / eps_pad[idx_rows], vol_b, geom, factors)
+                        rho_a / eps_rows, rho_b / fluid.take(eps_pad, idx_rows), vol_b, geom, factors)
             # Eq. 7: −Σ_b m_b (P_a/ρ̄_a² + P_b/ρ̄_b² + π_ab) ∇_a W_ab (+ viscous term)
-            coef = prho_a[:, None] + prho_pad[idx_rows]
+            coef = prho_a[:, None] + fluid.take(prho_pad, idx_rows)
             visc = None
             if fm.viscosity is not None:
                 visc = m_b * fluid.laminar_viscosity_coefficient(fm.viscosity, geom, factors, rho_a, rho_b, fp.mu)
