@@ -8,12 +8,15 @@ is plain WCSPH.
 Layout: rows ``a`` (a static slice of particles), a Dense neighbour index
 ``idx [R, K]`` padded with N, and every per-particle field gathered into its
 own ``[R, K]`` array from a copy padded with one far-away ghost (so padded
-slots give r ≫ 2h and W = ∇W = 0 without a mask).
+slots give r ≫ 2h and W = ∇W = 0 without a mask). The ``*_terms`` helpers
+return per-pair terms [R, K]; :func:`pair_sums` sums all of a block's terms over
+b in one reduction (see there why).
 """
 from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 
 GHOST_DISTANCE = 1.0e6  # [m] position of the padding ghost; any value ≫ the box works
@@ -25,6 +28,41 @@ def pad(field, value=0.0):
     return jnp.concatenate([field, ghost], axis=0)
 
 
+def take(column, idx):
+    """``column[idx]`` for a padded per-particle column [N+1] and neighbour ids idx [R, K] in
+    [0, N]: a gather that skips NumPy's negative-index wrap and the bounds clamp (four integer
+    operations per pair and gather, ~6 % of the fluid pair loop); the ids are in range by
+    construction (neighbour lists pad with N, the ghost row)."""
+    dn = jax.lax.GatherDimensionNumbers(offset_dims=(), collapsed_slice_dims=(0,), start_index_map=(0,))
+    return jax.lax.gather(column, idx[..., None], dn, slice_sizes=(1,),
+                          mode=jax.lax.GatherScatterMode.PROMISE_IN_BOUNDS)
+
+
+def pair_sums(terms):
+    """Σ_b of each per-pair term: tuple of [R, K] -> tuple of [R], as ONE variadic reduction.
+
+    Why: XLA:CPU fuses a reduction with the elementwise work that produces it, but with one
+    ``jnp.sum`` per output every [R, K] intermediate shared by two sums (r², F, ρ_b, ...) is
+    materialised and streamed through memory again (~15 arrays per block). One reduce with n
+    outputs fuses the whole pair computation, gathers included, into one loop nest: the dam-break
+    fluid right-hand side ran 0.69× the time of separate sums (20k fluid particles, 2-core CPU).
+    """
+    return _pair_sums(*terms)
+
+
+@jax.custom_jvp
+def _pair_sums(*terms):
+    zeros = tuple(jnp.zeros((), t.dtype) for t in terms)
+    return tuple(jax.lax.reduce(terms, zeros, lambda a, b: tuple(x + y for x, y in zip(a, b)), (1,)))
+
+
+@_pair_sums.defjvp
+def _pair_sums_jvp(primals, tangents):
+    # The sum is linear: its tangent is the sum of the tangents. Written as plain sums because
+    # JAX cannot transpose a variadic reduce (reverse mode through it fails on symbolic zeros).
+    return _pair_sums(*primals), tuple(jnp.sum(t, axis=1) for t in tangents)
+
+
 class PairGeometry(NamedTuple):
     """Per-pair geometry of rows a with neighbours b, each [R, K]."""
 
@@ -33,23 +71,37 @@ class PairGeometry(NamedTuple):
     grad: jnp.ndarray  # F = (1/r) dW/dr  so that ∇_a W_ab = x_ab F
 
 
+def _dot(a, b):
+    """Σ_d a_d b_d of two per-dimension tuples, without a leading 0 + (which changes XLA's fusion choices)."""
+    out = a[0] * b[0]
+    for x, y in zip(a[1:], b[1:]):
+        out = out + x * y
+    return out
+
+
 def pair_geometry(kernel, h, dim, pos_rows, pos_pad_cols, idx) -> PairGeometry:
-    dx = tuple(pos_rows[:, d:d + 1] - pos_pad_cols[d][idx] for d in range(dim))
-    r2 = sum(c * c for c in dx)
+    dx = tuple(pos_rows[:, d:d + 1] - take(pos_pad_cols[d], idx) for d in range(dim))
+    r2 = _dot(dx, dx)
     return PairGeometry(dx, r2, kernel.grad_factor(r2, h, dim))
 
 
 def relative_velocity(vel_rows, vel_pad_cols, idx, dim, wall_rows=False):
     """v_a - v_b per dimension; rows with v_a = 0 (walls) skip the row term."""
     if wall_rows:
-        return tuple(-vel_pad_cols[d][idx] for d in range(dim))
-    return tuple(vel_rows[:, d:d + 1] - vel_pad_cols[d][idx] for d in range(dim))
+        return tuple(-take(vel_pad_cols[d], idx) for d in range(dim))
+    return tuple(vel_rows[:, d:d + 1] - take(vel_pad_cols[d], idx) for d in range(dim))
+
+
+def continuity_terms(vol_b, geom: PairGeometry, dv):
+    """Per-pair terms of eq. 6 without the ρ̄_a factor: ((m_b/ρ̄_b) v_ab · ∇_a W_ab, v_ab · x_ab), each [R, K]."""
+    v_dot_x = _dot(dv, geom.dx)
+    return vol_b * v_dot_x * geom.grad, v_dot_x
 
 
 def continuity_rate(rho_bar_a, vol_b, geom: PairGeometry, dv):
     """Eq. 6: dρ̄_a/dt = ρ̄_a Σ_b (m_b/ρ̄_b) v_ab · ∇_a W_ab.   vol_b = m_b/ρ̄_b [R, K]."""
-    v_dot_x = sum(a * b for a, b in zip(dv, geom.dx))
-    return rho_bar_a * jnp.sum(vol_b * v_dot_x * geom.grad, axis=1), v_dot_x
+    term, v_dot_x = continuity_terms(vol_b, geom, dv)
+    return rho_bar_a * jnp.sum(term, axis=1), v_dot_x
 
 
 class PairFactors(NamedTuple):
@@ -63,11 +115,16 @@ def pair_factors(geom: PairGeometry, rho_bar_a, rho_bar_b, h) -> PairFactors:
     return PairFactors(1.0 / (geom.r2 + 0.01 * h * h), 1.0 / (rho_bar_a[:, None] + rho_bar_b))
 
 
+def density_diffusion_terms(rho_bar_a, rho_bar_b, vol_b, geom: PairGeometry, f: PairFactors):
+    """Per-pair terms ψ_ab·∇_a W_ab V_b [R, K] of the δ-term (without its δ h c0 factor)."""
+    psi = -2.0 * (rho_bar_b - rho_bar_a[:, None]) * geom.r2 * f.inv_r2eta
+    return psi * geom.grad * vol_b
+
+
 def density_diffusion_rate(rho_bar_a, rho_bar_b, vol_b, geom: PairGeometry, f: PairFactors, h, c0, delta):
     """Molteni & Colagrossi (2009) δ-term added to eq. 6:
     D_a = δ h c0 Σ_b ψ_ab·∇_a W_ab V_b,  ψ_ab = 2 (ρ̄_b - ρ̄_a) x_ba/(|x_ab|² + η²)."""
-    psi = -2.0 * (rho_bar_b - rho_bar_a[:, None]) * geom.r2 * f.inv_r2eta
-    return delta * h * c0 * jnp.sum(psi * geom.grad * vol_b, axis=1)
+    return delta * h * c0 * jnp.sum(density_diffusion_terms(rho_bar_a, rho_bar_b, vol_b, geom, f), axis=1)
 
 
 def artificial_viscosity(v_dot_x, f: PairFactors, h, c0, alpha, beta):
@@ -86,9 +143,11 @@ def laminar_viscosity_coefficient(model, geom: PairGeometry, f: PairFactors, rho
     morris  (Morris et al. 1997):                  c_ab = (μ_a+μ_b) x_ab·∇W / (ρ̄_a ρ̄_b (r²+η²))
     with μ_a = μ_b = μ, x_ab·∇_a W = r² F, η² = 0.01 h².
     """
-    x_dot_grad = geom.r2 * geom.grad * f.inv_r2eta
     if model == "lo_shao":
-        return 8.0 * mu * x_dot_grad * f.inv_rho_sum * f.inv_rho_sum
+        # one left-to-right product: this association measured 0.88× the fluid pair loop's time
+        # of (8 μ) (r² F/(r²+η²)) ... (XLA then materialises fewer [R, K] intermediates)
+        return 8.0 * mu * geom.r2 * geom.grad * f.inv_r2eta * f.inv_rho_sum * f.inv_rho_sum
+    x_dot_grad = geom.r2 * geom.grad * f.inv_r2eta
     if model == "morris":
         return 2.0 * mu * x_dot_grad / (rho_bar_a[:, None] * rho_bar_b)
     raise ValueError(f"fluid.viscosity: unknown model {model!r}")

@@ -25,6 +25,9 @@ from .eos import get_eos
 from .kernels import get_kernel
 
 ROW_BLOCK = 4096  # rows per lax.map block in the pair loops
+# The fluid's pair loop is one fused reduction per block (fluid.pair_sums): small blocks stay in
+# cache and still split across threads; 512 measured 0.93× the time of 4096 (20k dam break).
+FLUID_ROW_BLOCK = 512
 
 
 def make_pressure(cfg):
@@ -163,7 +166,7 @@ def make_sph_rhs(cfg, with_theta: bool = False):
             mass_of = lambda ids: neighbour_mass(cfg, masses, ids)  # noqa: E731
         else:
             mass_pad = fluid.pad(mass)
-            mass_of = lambda ids: mass_pad[ids]  # noqa: E731
+            mass_of = lambda ids: fluid.take(mass_pad, ids)  # noqa: E731
         p_rho2 = pressure_fn(params, density, porosity) / (density * density)
         # One padded copy per scalar field; each is gathered into its own [B, K] array.
         pos_cols = tuple(fluid.pad(position[:, d], fluid.GHOST_DISTANCE) for d in range(dim))
@@ -174,52 +177,50 @@ def make_sph_rhs(cfg, with_theta: bool = False):
         eps_pad = fluid.pad(porosity, 1.0) if porosity is not None else None
 
         def fluid_rows(rows, idx_rows):
-            """Eqs. 6–7 for a block of fluid rows: (acc_0, ..., acc_{d-1}, dρ̄/dt[, θ_0, ...]), each [B]."""
+            """Eqs. 6–7 for a block of fluid rows: (acc_0, ..., acc_{d-1}, dρ̄/dt[, θ_0, ...]), each [B].
+            Every pair term [B, K] goes into one fluid.pair_sums reduction (one fused loop)."""
             if porosity is None:
                 pos_a, vel_a, rho_a, prho_a = rows
             else:
                 pos_a, vel_a, rho_a, prho_a, eps_rows = rows
             geom = fluid.pair_geometry(kernel, h, dim, pos_a, pos_cols, idx_rows)
             dv = fluid.relative_velocity(vel_a, vel_cols, idx_rows, dim)
-            rho_b = rho_pad[idx_rows]
+            rho_b = fluid.take(rho_pad, idx_rows)
             m_b = mass_of(idx_rows)
             vol_b = m_b / rho_b
-            drho, v_dot_x = fluid.continuity_rate(rho_a, vol_b, geom, dv)
+            cont, v_dot_x = fluid.continuity_terms(vol_b, geom, dv)
             factors = fluid.pair_factors(geom, rho_a, rho_b, h)
+            drho_term = rho_a[:, None] * cont  # eq. 6
             if fm.density_diffusion == "molteni":
+                kd = fp.delta * h * c0
                 if porosity is None:
-                    drho = drho + fluid.density_diffusion_rate(rho_a, rho_b, vol_b, geom, factors, h, c0, fp.delta)
+                    drho_term = drho_term + kd * fluid.density_diffusion_terms(rho_a, rho_b, vol_b, geom, factors)
                 else:
                     # Diffuse the actual density ρ = ρ̄/ε, not ρ̄: ρ̄ varies with the porosity field
                     # of a still fluid, and smoothing it would create pressure where there is none.
-                    eps_a = eps_rows
-                    drho = drho + eps_a * fluid.density_diffusion_rate(
-                        rho_a / eps_a, rho_b / eps_pad[idx_rows], vol_b, geom, factors, h, c0, fp.delta)
+                    drho_term = drho_term + (eps_rows * kd)[:, None] * fluid.density_diffusion_terms(
+                        rho_a / eps_rows, rho_b / fluid.take(eps_pad, idx_rows), vol_b, geom, factors)
             # Eq. 7: −Σ_b m_b (P_a/ρ̄_a² + P_b/ρ̄_b² + π_ab) ∇_a W_ab (+ viscous term)
-            coef = prho_a[:, None] + prho_pad[idx_rows]
+            coef = prho_a[:, None] + fluid.take(prho_pad, idx_rows)
             visc = None
             if fm.viscosity is not None:
                 visc = m_b * fluid.laminar_viscosity_coefficient(fm.viscosity, geom, factors, rho_a, rho_b, fp.mu)
-            theta = ()
-            if with_theta:
-                # eq. 26: pressure and laminar viscous parts only
-                p_coef = -m_b * coef * geom.grad
-                theta = [jnp.sum(p_coef * geom.dx[d], axis=1) for d in range(dim)]
-                if visc is not None:
-                    theta = [theta[d] + jnp.sum(visc * dv[d], axis=1) for d in range(dim)]
-                theta = tuple(theta)
+
+            def momentum(c):  # Σ_b c_ab x_ab (+ Σ_b visc_ab v_ab) per dimension, as pair terms
+                t = [c * geom.dx[d] for d in range(dim)]
+                return t if visc is None else [t[d] + visc * dv[d] for d in range(dim)]
+
+            # eq. 26: pressure and laminar viscous parts only
+            theta = momentum(-m_b * coef * geom.grad) if with_theta else []
             if fm.artificial_viscosity:
                 coef = coef + fluid.artificial_viscosity(v_dot_x, factors, h, c0, fp.alpha, fp.beta)
-            coef = -m_b * coef * geom.grad
-            acc = [jnp.sum(coef * geom.dx[d], axis=1) for d in range(dim)]
-            if visc is not None:
-                acc = [acc[d] + jnp.sum(visc * dv[d], axis=1) for d in range(dim)]
-            return tuple(acc) + (drho,) + theta
+            # one output per rate (each costs an accumulator in the fused loop), in output order
+            return fluid.pair_sums(momentum(-m_b * coef * geom.grad) + [drho_term] + theta)
 
         rows = (position[:nf], velocity[:nf], density[:nf], p_rho2[:nf])
         if porosity is not None:
             rows = rows + (porosity[:nf],)
-        out = map_rows(fluid_rows, rows, idx[:nf])
+        out = map_rows(fluid_rows, rows, idx[:nf], FLUID_ROW_BLOCK)
         acc_f = jnp.stack(out[:dim], axis=1)
         drho_f = out[dim]
         theta = jnp.stack(out[dim + 1:], axis=1) if with_theta else None
@@ -235,7 +236,8 @@ def make_sph_rhs(cfg, with_theta: bool = False):
             return (boundaries.dynamic_wall_density_rate(kernel, h, dim, pos_a, rho_a, pos_cols, vel_cols,
                                                          rho_pad, m_b, idx_rows),)
 
-        (drho_w,) = map_rows(wall_rows, (position[nf:nw_end], density[nf:nw_end]), idx[nf:nw_end])
+        (drho_w,) = map_rows(wall_rows, (position[nf:nw_end], density[nf:nw_end]), idx[nf:nw_end],
+                             FLUID_ROW_BLOCK)
         acc_w = jnp.zeros((nw_end - nf, dim), acc_f.dtype)
         return jnp.concatenate([acc_f, acc_w]), jnp.concatenate([drho_f, drho_w]), theta
 
