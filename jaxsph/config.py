@@ -113,7 +113,8 @@ class DemModel:
                      momentum is exact; "surface" — contact point on the disk surface at R, as eq. 22
                      places it for DEM contacts (then angular momentum is not conserved: the pair's
                      moment (d_p − R) f_t is lost, see dem.penalty_contacts).
-    solid_friction_cap: cap the eq. 23 tangential force at μ |F^n| (μ = params.dem.friction); eq. 23
+    solid_friction_cap: cap the eq. 23 tangential force smoothly at μ |F^n|, F^t ← μ|F^n| tanh(F^t/(μ|F^n|))
+                     (μ = params.dem.friction; smooth so that rollout gradients stay exact); eq. 23
                      as printed has no cap.
     """
 
@@ -213,7 +214,8 @@ class RigidModel:
                         it (contact radius 0 at the particle; χ = ``params.rigid.penetration``). The
                         candidates come from the SPH–SPH list (2h > d_ini). The contact point is the
                         solid particle, so angular momentum is exact (as ``DemModel``'s "particle").
-    solid_friction_cap: cap eq. 23's tangential force at μ |F^n| (μ = ``params.rigid.friction``).
+    solid_friction_cap: cap eq. 23's tangential force smoothly at μ |F^n| (μ = ``params.rigid.friction``;
+                        the tanh form of ``DemModel.solid_friction_cap``).
     """
 
     solid_contact: bool = True

@@ -338,7 +338,8 @@ def penalty_contacts(dt, chi, d_ini, dem_position, dem_velocity, dem_omega, dem_
       surface at the contact point r_c = −R n_p (from the centre), so
       v_t = v_pi·τ_p = (v_a − v_i)·τ_p + ω_i R. F^t drags the disk along with the solid's surface;
       the particle gets −F^t. (2 m_a/Δt is the dashpot that cancels v_t of a free particle in one
-      half kick v += ½Δt F/m_a.) With ``friction = μ``: F^t is capped at |F^t| <= μ |F^n|.
+      half kick v += ½Δt F/m_a.) With ``friction = μ``: F^t is capped smoothly,
+      F^t ← μ|F^n| tanh(F^t/(μ|F^n|)), so |F^t| < μ |F^n| (a hard clip spoils rollout gradients).
     * Torque on the disk: T_i = (r_c × F^t)_z = −R f_t (F^n is radial: no torque).
 
     Momentum bookkeeping: ``sph_force`` is the scatter-add of −(F^n + F^t) of every pair, so
@@ -387,8 +388,13 @@ def penalty_contacts(dt, chi, d_ini, dem_position, dem_velocity, dem_omega, dem_
     f_n = (1.0 - chi) * penalty_stiffness(m_a, dt) * overlap  # eq. 23, normal
     f_t = 2.0 * m_a / dt * vt  # eq. 23, tangential
     if friction is not None:
+        # smooth Coulomb cap μ|F^n| tanh(F^t/(μ|F^n|)): eq. 23 for slow slip, the limit for fast slip.
+        # A hard clip makes the rollout's gradient useless: through a 400-step impact, jax.grad of
+        # the abrasive's velocity w.r.t. Johnson–Cook's A came out 1e9 × the finite difference;
+        # with tanh they agree to 3e-5 (tests/test_impact.py).
         limit = friction * jnp.abs(f_n)
-        f_t = jnp.minimum(jnp.maximum(f_t, -limit), limit)
+        safe = jnp.where(limit > 0.0, limit, 1.0)
+        f_t = jnp.where(limit > 0.0, safe * jnp.tanh(f_t / safe), 0.0)
     f_n = jnp.where(touching, f_n, 0.0)
     f_t = jnp.where(touching, f_t, 0.0)
     fx = f_n * nx + f_t * tx  # force on the disk from each pair [M, K]

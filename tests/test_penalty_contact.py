@@ -185,12 +185,12 @@ def test_one_step_removes_penetration(chi):
 
 def test_friction_cap():
     """friction = μ = 0.3 on one pair with overlap 1 mm: F^n = 2 m_a/Δt² · 1e-3 = 4e4 · 1e-3 = 40 N/m,
-    cap μ F^n = 12 N/m. Sliding fast (v_t = ±0.8 m/s, eq. 23's F^t = 2 m_a/Δt v_t = ±320 N/m) gives
-    F^t = ±12 N/m (the sign of v_pi·τ_p) and T = −R F^t; sliding slowly (v_t = 1e-3 m/s, F^t = 0.4 N/m)
-    leaves eq. 23's F^t unchanged."""
+    cap μ F^n = 12 N/m, applied smoothly as 12 tanh(F^t/12). Sliding fast (v_t = ±0.8 m/s, eq. 23's
+    F^t = 2 m_a/Δt v_t = ±320 N/m) gives F^t = ±12 N/m (the sign of v_pi·τ_p) and T = −R F^t; sliding
+    slowly (v_t = 1e-3 m/s, F^t = 0.4 N/m) leaves eq. 23's F^t all but unchanged (12 tanh(0.4/12))."""
     mu, dt, d_ini = 0.3, 0.01, 0.1
     n, tau, v_i = np.array([0.6, 0.8]), np.array([-0.8, 0.6]), np.array([0.3, -0.1])
-    for v_t, f_t_expect in ((0.8, 12.0), (-0.8, -12.0), (1e-3, 0.4)):
+    for v_t, f_t_expect in ((0.8, 12.0), (-0.8, -12.0), (1e-3, 12.0 * np.tanh(0.4 / 12.0))):
         s = one_pair(d_p=0.599, v_i=v_i, v_a=v_i + v_t * tau, omega=0.0)
         out = dem.penalty_contacts(dt, 0.0, d_ini, **s, solid_range=(0, 1), friction=mu)
         f = np.asarray(out.dem_force[0])
@@ -227,7 +227,7 @@ def test_centre_guard():
 def test_gradients_match_fd(friction):
     """jax.grad of a weighted sum of the disk forces and torques w.r.t. the disk positions and Δt
     matches central finite differences (step 1e-6 of the scale) to 1e-6 relative, at a generic
-    configuration (no pair within the FD step of the threshold or of the friction cap's kink; with
+    configuration (no pair within the FD step of the threshold; with
     μ = 0.03, 18 of the 32 contacts are capped: |F^t|/|F^n| of eq. 23 spans 0.004–0.26 there, the
     nearest to μ at 0.027 and 0.033)."""
     d_ini, chi = 0.05, 0.2
