@@ -5,19 +5,21 @@ Public API (re-exports only)::
     cfg, params, state = jaxsph.scenes.build("dam_break", dx=0.02)
     result = jaxsph.run(cfg, params, state, n_frames=..., steps_per_frame=...)
 """
-from . import calibrate, coupling, dem, diagnostics, ensemble, eos, io, kernels, neighbors, params, plotting, scenes, solid
-from .config import CouplingModel, DemModel, FluidModel, Physics, SceneConfig, SolidModel, WallModel
+from . import (calibrate, coupling, dem, diagnostics, ensemble, eos, io, kernels, neighbors, params, plotting, rigid,
+               scenes, solid)
+from .config import CouplingModel, DemModel, FluidModel, Physics, RigidModel, SceneConfig, SolidModel, WallModel
 from .integrate import (SimulationError, check_dt, evaluate_rates, make_step, prepare, rollout, run,
                         stability_bounds, stable_dt, trace_count)
-from .params import CouplingParams, DemParams, FluidParams, Params, SolidParams
+from .params import CouplingParams, DemParams, FluidParams, Params, RigidParams, SolidParams
+from .rigid import RigidState
 from .state import DemState, SolidState, State, make_dem_state, make_solid_state, make_state
 
 __version__ = "0.1.0"
 
 __all__ = [
     "CouplingModel", "CouplingParams", "DemModel", "DemParams", "DemState", "FluidModel", "FluidParams", "Params",
-    "Physics", "SceneConfig", "SimulationError", "SolidModel", "SolidParams", "SolidState", "State", "WallModel",
-    "calibrate", "check_dt", "coupling", "dem", "diagnostics", "ensemble", "eos", "evaluate_rates", "io", "kernels",
+    "Physics", "RigidModel", "RigidParams", "RigidState", "SceneConfig", "SimulationError", "SolidModel", "SolidParams", "SolidState", "State", "WallModel",
+    "calibrate", "check_dt", "coupling", "dem", "diagnostics", "ensemble", "eos", "evaluate_rates", "io", "kernels", "rigid",
     "make_dem_state", "make_solid_state", "make_state", "make_step", "neighbors", "params", "plotting", "prepare", "rollout", "run",
     "scenes", "solid", "stability_bounds", "stable_dt", "trace_count",
 ]
