@@ -318,9 +318,8 @@ def make_solid_rhs(cfg):
             (pos_a,) = rows
             geom = fluid.pair_geometry(kernel, h, dim, pos_a, pos_cols, idx_rows)
             wv = neighbour_mass(cfg, kin_masses, idx_rows) / rho_pad[idx_rows] * geom.grad
-            mxx = -jnp.sum(wv * geom.dx[0] * geom.dx[0], axis=1)
-            mxy = -jnp.sum(wv * geom.dx[0] * geom.dx[1], axis=1)
-            myy = -jnp.sum(wv * geom.dx[1] * geom.dx[1], axis=1)
+            mxx, mxy, myy = fluid.pair_sums([-wv * geom.dx[0] * geom.dx[0], -wv * geom.dx[0] * geom.dx[1],
+                                             -wv * geom.dx[1] * geom.dx[1]])
             det = mxx * myy - mxy * mxy
             ok = det > 0.05
             inv_det = jnp.where(ok, 1.0 / jnp.where(ok, det, 1.0), 1.0)
@@ -342,19 +341,11 @@ def make_solid_rhs(cfg):
             rho_b = rho_pad[idx_rows]
             m_b = neighbour_mass(cfg, masses, idx_rows)
             vol_k = (neighbour_mass(cfg, kin_masses, idx_rows) if cfg.n_fluid else m_b) / rho_b
-            drho, v_dot_x = fluid.continuity_rate(rho_a, vol_k, geom, dv)  # eq. 9
+            cont, v_dot_x = fluid.continuity_terms(vol_k, geom, dv)  # eq. 9 (× ρ_a after the sum)
             # velocity gradient L^{αβ} = ∂v^α/∂x^β = −Σ_b V_b (v_a − v_b)^α x_ab^β F_ab
-            wv = vol_k * geom.grad
-            lxx = -jnp.sum(wv * dv[0] * geom.dx[0], axis=1)
-            lxy = -jnp.sum(wv * dv[0] * geom.dx[1], axis=1)
-            lyx = -jnp.sum(wv * dv[1] * geom.dx[0], axis=1)
-            lyy = -jnp.sum(wv * dv[1] * geom.dx[1], axis=1)
-            if sm.gradient_correction:
-                # Bonet & Lok (1999): L ← L M⁻¹, exact for a linear velocity field also where the
-                # kernel support is cut by a free surface.
-                ixx, ixy, iyy = minv_a[:, 0], minv_a[:, 1], minv_a[:, 2]
-                lxx, lxy = lxx * ixx + lxy * ixy, lxx * ixy + lxy * iyy
-                lyx, lyy = lyx * ixx + lyy * ixy, lyx * ixy + lyy * iyy
+            wv = -vol_k * geom.grad
+            l_terms = [wv * dv[0] * geom.dx[0], wv * dv[0] * geom.dx[1], wv * dv[1] * geom.dx[0],
+                       wv * dv[1] * geom.dx[1]]
             # eq. 10 split into the a- and b-particle parts A_ab, B_ab of its bracket:
             # dv_a/dt = Σ_b m_b (A_ab + B_ab) · ∇_a W_ab (+ Π and artificial stress, uncorrected)
             inv_rho_a = (1.0 / rho_a)[:, None]
@@ -367,12 +358,12 @@ def make_solid_rhs(cfg):
             b_xy = trho_pad[2][idx_rows] * inv_rho_a
             e_xx = jnp.zeros_like(b_xx)
             e_yy = e_xy = e_xx
-            heat = jnp.zeros_like(rho_a)
+            heat_terms = []
             if sm.artificial_viscosity:
                 factors = fluid.pair_factors(geom, rho_a, rho_b, h)
                 pi = fluid.artificial_viscosity(v_dot_x, factors, h, c0, sp.alpha, sp.beta)
                 e_xx, e_yy = e_xx - pi, e_yy - pi
-                heat = 0.5 * jnp.sum(m_b * pi * v_dot_x * geom.grad, axis=1)
+                heat_terms = [0.5 * m_b * pi * v_dot_x * geom.grad]
             if sm.artificial_stress:
                 fn = (kernel.w(geom.r2, h, dim) / w_dx) ** n_as
                 e_xx = e_xx + fn * (ras_a[:, 0:1] + ras_pad[0][idx_rows])
@@ -388,10 +379,19 @@ def make_solid_rhs(cfg):
                 gb_x, gb_y = ib[0] * gx + ib[1] * gy, ib[1] * gx + ib[2] * gy
             else:
                 ga_x, ga_y, gb_x, gb_y = gx, gy, gx, gy
-            ax = jnp.sum(m_b * (a_xx * ga_x + a_xy * ga_y + b_xx * gb_x + b_xy * gb_y
-                                + e_xx * gx + e_xy * gy), axis=1)
-            ay = jnp.sum(m_b * (a_xy * ga_x + a_yy * ga_y + b_xy * gb_x + b_yy * gb_y
-                                + e_xy * gx + e_yy * gy), axis=1)
+            ax_t = m_b * (a_xx * ga_x + a_xy * ga_y + b_xx * gb_x + b_xy * gb_y + e_xx * gx + e_xy * gy)
+            ay_t = m_b * (a_xy * ga_x + a_yy * ga_y + b_xy * gb_x + b_yy * gb_y + e_xy * gx + e_yy * gy)
+            # one fused reduction over b for every sum of the block (fluid.pair_sums)
+            sums = fluid.pair_sums([ax_t, ay_t, cont] + l_terms + heat_terms)
+            ax, ay, drho, lxx, lxy, lyx, lyy = sums[:7]
+            drho = rho_a * drho
+            heat = sums[7] if heat_terms else jnp.zeros_like(rho_a)
+            if sm.gradient_correction:
+                # Bonet & Lok (1999): L ← L M⁻¹, exact for a linear velocity field also where the
+                # kernel support is cut by a free surface.
+                ixx, ixy, iyy = minv_a[:, 0], minv_a[:, 1], minv_a[:, 2]
+                lxx, lxy = lxx * ixx + lxy * ixy, lxx * ixy + lxy * iyy
+                lyx, lyy = lyx * ixx + lyy * ixy, lyx * ixy + lyy * iyy
             return ax, ay, drho, lxx, lxy, lyx, lyy, heat
 
         rows = (position[s0:s1], velocity[s0:s1], rho_s, prho, t_rho, jnp.stack(r_as, axis=1), minv)
