@@ -4,14 +4,22 @@
 ``None``/off in ``cfg.physics`` is never traced, so it never reaches the
 compiled program (no ``lax.cond`` on config flags, no multiply-by-zero).
 
-Performance notes (2-core CPU, 20k particles, float32; docs/design.md §4):
+Performance notes (2-core CPU, 20k fluid particles, float32; docs/design.md §4):
 each per-particle scalar is gathered into its own [rows, K] array; rows are
-processed in blocks of ``ROW_BLOCK`` with ``lax.map``. One [N, K] pass streams
-~15 materialised [N, K] arrays through memory; blocks of 512 rows stay in cache
-but are too small for XLA:CPU to split across threads; blocks of ~4096 rows do
-both (measured 16 / 8.3 / 6.6 ms at 20k fluid particles, K = 24); particle mass is
-uniform within a phase, so m_b is a select on the neighbour index instead of
-a gather.
+processed in blocks with ``lax.map`` (``FLUID_ROW_BLOCK`` = 512 for the fluid,
+``ROW_BLOCK`` = 4096 elsewhere). The fluid pair loop returns its per-pair terms
+and sums all of them over b in ONE variadic reduction (``fluid.pair_sums``):
+with one ``jnp.sum`` per output XLA:CPU materialised ~15 [B, K] intermediates
+per block, with one reduction the pair work fuses into one loop nest (0.62× the
+right-hand side's time). That loop only vectorises (across 8 rows) with the
+legacy CPU loop emitters, and a lone ``jnp.sum`` only fuses with its producers
+without YNNPACK: the rollout is compiled with ``integrate.CPU_COMPILER_OPTIONS``
+(a further 0.55×). Particle mass is uniform within a phase, so m_b is a select
+on the neighbour index instead of a gather; gathers use ``fluid.take`` (no
+negative-index wrap). What remains is ~5 ns per pair slot: six gathers, a sqrt
+and four divisions per pair, and the [B, K] intermediates XLA still
+materialises (F, ρ_b and one product); the kernel support test is arithmetic
+(padded slots give F = 0), not a mask.
 """
 from __future__ import annotations
 
