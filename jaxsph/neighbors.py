@@ -344,13 +344,23 @@ def _allocate_cells(search: _CellSearch, position, cell_capacity: int | None):
 
 
 CELL_HEADROOM = 1.25  # default candidate capacity: 1.25 × the current maximum (jax-md's cell default)
+# Default K is rounded up to a multiple of 8 (the CPU's f32 vector width): XLA:CPU vectorises the
+# pair loops' reduction over K in chunks of 8 with a scalar remainder, so the dam-break right-hand
+# side measured 4.6 / 5.0 / 5.5 / 4.6 / 5.4 / 5.8 / 5.4 ms at K = 42 / 44 / 46 / 48 / 50 / 52 / 56:
+# padded slots up to the next multiple of 8 are nearly free, and give the list headroom.
+K_MULTIPLE = 8
+
+
+def _round_up(k: int, multiple: int = K_MULTIPLE) -> int:
+    return -(-int(k) // multiple) * multiple
 
 
 def allocate_sph(cfg, position, capacity: int | None = None, headroom: float = 1.1,
                  cell_capacity: int | None = None) -> SphNeighbors:
     """Build the SPH–SPH list on the host.
 
-    capacity: K; default ``cfg.nbr_capacity`` or ``ceil(headroom × current occupancy) + 2``.
+    capacity: K; default ``cfg.nbr_capacity`` or ``ceil(headroom × current occupancy) + 2`` rounded
+    up to a multiple of ``K_MULTIPLE``.
     cell_capacity: candidate slots per particle (:class:`StripCells`); default ``CELL_HEADROOM``
     × the current maximum. Changing either recompiles the scene.
     """
@@ -363,7 +373,7 @@ def allocate_sph(cfg, position, capacity: int | None = None, headroom: float = 1
     _, count, _ = _build_sph(grid, position, cell_capacity, cell_capacity)
     occ = int(jnp.max(count))
     if capacity is None:
-        capacity = cfg.nbr_capacity or int(math.ceil(headroom * occ)) + 2
+        capacity = cfg.nbr_capacity or _round_up(int(math.ceil(headroom * occ)) + 2)
     capacity = max(int(capacity), occ, 1)
     idx, _, _ = _build_sph(grid, position, capacity, cell_capacity)
     over = jnp.asarray(need > cell_capacity)
@@ -382,7 +392,7 @@ def reallocate_sph(cfg, nbrs: SphNeighbors, position, seen_positions, growth: fl
         _, count, _ = _build_sph(grid, pos, max(cand, 1), max(cand, 1))
         need_k = max(need_k, int(jnp.max(count)))
         need_cell = max(need_cell, cand)
-    return allocate_sph(cfg, position, int(math.ceil(growth * need_k)),
+    return allocate_sph(cfg, position, _round_up(int(math.ceil(growth * need_k))),
                         cell_capacity=int(math.ceil(growth * need_cell)))
 
 
