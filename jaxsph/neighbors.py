@@ -189,12 +189,14 @@ class StripCells:
 
 def _cell_order(flat, n_cells: int):
     """Particle ids [N] sorted by cell index ``flat`` [N] (ties by id). Where cell and id fit in one
-    int32 key (cell · 2^b + id) this is a sort of that key, ~0.3× the time of an argsort (whose
-    sort carries the ids as a second operand); otherwise an argsort."""
+    uint32 key (cell · 2^b + id) this is a sort of that key, ~0.3× the time of an argsort (whose
+    sort carries the ids as a second operand); otherwise (e.g. 88k particles on 190k cells) an
+    argsort."""
     n = flat.shape[0]
     bits = max(int(n - 1).bit_length(), 1)
-    if n_cells << bits <= 2 ** 31:
-        return jnp.sort(flat * (1 << bits) + jnp.arange(n, dtype=jnp.int32)) & ((1 << bits) - 1)
+    if n_cells << bits <= 2 ** 32:
+        key = (flat.astype(jnp.uint32) << bits) | jnp.arange(n, dtype=jnp.uint32)
+        return (jnp.sort(key) & jnp.uint32((1 << bits) - 1)).astype(jnp.int32)
     return jnp.argsort(flat).astype(jnp.int32)
 
 
