@@ -30,6 +30,7 @@ POROSITY_EXPONENTS = ("wen_yu", "di_felice")
 SOLID_EOS = ("linear", "mie_gruneisen")
 PLASTICITY = ("johnson_cook",)
 DTYPES = ("float32", "float64")
+SPH_SEARCHES = ("strips", "jax_md")
 
 
 def _check_choice(field_name, value, valid, allow_none=False):
@@ -275,6 +276,9 @@ class SceneConfig:
     nbr_capacity: int = 0  # max SPH neighbours per particle K; 0 -> estimated at allocation
     point_capacity: int = 0  # max SPH particles within 2 h_c of a point; 0 -> estimated
     dtype: str = "float32"
+    # SPH–SPH list builder: "strips" (cell-sorted strips, neighbors._build_sph; 0.44x the rebuild
+    # time) or "jax_md" (jax-md's cell list, the design's original; same pair sets)
+    sph_search: str = "strips"
     extras: tuple = field(default=())  # scene-specific static (key, value) pairs, e.g. geometry
 
     def __post_init__(self):
@@ -287,6 +291,7 @@ class SceneConfig:
         if self.kernel not in KERNELS:
             raise ValueError(f"kernel: unknown name {self.kernel!r}; valid: {sorted(KERNELS)}")
         _check_choice("dtype", self.dtype, DTYPES)
+        _check_choice("sph_search", self.sph_search, SPH_SEARCHES)
         if len(self.box) != self.dim:
             raise ValueError(f"box = {self.box!r}: needs {self.dim} entries (dim = {self.dim})")
         for i, b in enumerate(self.box):

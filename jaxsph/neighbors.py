@@ -357,9 +357,9 @@ def _round_up(k: int, multiple: int = K_MULTIPLE) -> int:
     return -(-int(k) // multiple) * multiple
 
 
-def allocate_sph(cfg, position, capacity: int | None = None, headroom: float = 1.1,
-                 cell_capacity: int | None = None) -> SphNeighbors:
-    """Build the SPH–SPH list on the host.
+def _allocate_sph_strips(cfg, position, capacity: int | None = None, headroom: float = 1.1,
+                         cell_capacity: int | None = None) -> SphNeighbors:
+    """Build the SPH–SPH list on the host (strip builder).
 
     capacity: K; default ``cfg.nbr_capacity`` or ``ceil(headroom × current occupancy) + 2`` rounded
     up to a multiple of ``K_MULTIPLE``.
@@ -382,7 +382,7 @@ def allocate_sph(cfg, position, capacity: int | None = None, headroom: float = 1
     return SphNeighbors(idx, StripCells(over, cell_capacity), position, over, jnp.zeros((), jnp.int32))
 
 
-def reallocate_sph(cfg, nbrs: SphNeighbors, position, seen_positions, growth: float = 1.15) -> SphNeighbors:
+def _reallocate_sph_strips(cfg, nbrs: SphNeighbors, position, seen_positions, growth: float = 1.15) -> SphNeighbors:
     """After an overflow: a fresh list at ``position`` whose neighbour and candidate capacities
     cover every configuration in ``seen_positions`` (e.g. the chunk's start and its overflowed end)
     with ``growth`` headroom, and strictly exceed the capacities that overflowed."""
@@ -394,8 +394,8 @@ def reallocate_sph(cfg, nbrs: SphNeighbors, position, seen_positions, growth: fl
         _, count, _ = _build_sph(grid, pos, max(cand, 1), max(cand, 1))
         need_k = max(need_k, int(jnp.max(count)))
         need_cell = max(need_cell, cand)
-    return allocate_sph(cfg, position, _round_up(int(math.ceil(growth * need_k))),
-                        cell_capacity=int(math.ceil(growth * need_cell)))
+    return _allocate_sph_strips(cfg, position, _round_up(int(math.ceil(growth * need_k))),
+                                cell_capacity=int(math.ceil(growth * need_cell)))
 
 
 def _across_members(moved2, axis_name):
@@ -406,9 +406,7 @@ def _across_members(moved2, axis_name):
     return moved2 if axis_name is None else jax.lax.pmax(moved2, axis_name)
 
 
-def update_sph(cfg, position, nbrs: SphNeighbors, axis_name=None) -> SphNeighbors:
-    """Jit-safe Verlet update: rebuild at fixed capacities only when some particle has moved
-    more than skin/2 since the last build (then no pair within 2h can be missing)."""
+def _update_sph_strips(cfg, position, nbrs: SphNeighbors, axis_name=None) -> SphNeighbors:
     grid = _sph_grid(cfg)
     capacity = nbrs.idx.shape[1]
     cell_capacity = nbrs.cells.cell_capacity
@@ -422,6 +420,81 @@ def update_sph(cfg, position, nbrs: SphNeighbors, axis_name=None) -> SphNeighbor
     moved2 = _across_members(jnp.max(jnp.sum((position - nbrs.reference) ** 2, axis=1)), axis_name)
     return jax.lax.cond(moved2 > (0.5 * grid.skin) ** 2, rebuild, lambda _: nbrs, None)
 
+
+
+# ---- the SPH–SPH list on jax-md's cell list (cfg.sph_search = "jax_md") -------------------------
+
+def _sph_search(cfg) -> _CellSearch:
+    return _cell_search(tuple(float(b) for b in cfg.box), SUPPORT * cfg.h, cfg.verlet_skin)
+
+
+def _allocate_sph_jax_md(cfg, position, capacity=None, headroom=1.1, cell_capacity=None) -> SphNeighbors:
+    search = _sph_search(cfg)
+    cells = _allocate_cells(search, position, cell_capacity)
+    _, count = _build(search, cells, position, position, _max_candidates(cfg, cells), exclude_self=True)
+    occ = int(jnp.max(count))
+    if capacity is None:
+        capacity = cfg.nbr_capacity or _round_up(int(math.ceil(headroom * occ)) + 2)
+    capacity = max(int(capacity), occ, 1)
+    idx, _ = _build(search, cells, position, position, capacity, exclude_self=True)
+    return SphNeighbors(idx, cells, position, jnp.asarray(cells.did_buffer_overflow), jnp.zeros((), jnp.int32))
+
+
+def _reallocate_sph_jax_md(cfg, nbrs, position, seen_positions, growth=1.15) -> SphNeighbors:
+    search = _sph_search(cfg)
+    need_k, need_cell = nbrs.idx.shape[1] + 1, nbrs.cells.cell_capacity + 1
+    for pos in seen_positions:
+        pos = jnp.asarray(pos)
+        cell_occ = _cell_occupancy(search, pos)
+        cells = _allocate_cells(search, pos, max(nbrs.cells.cell_capacity, cell_occ))
+        _, count = _build(search, cells, pos, pos, _max_candidates(cfg, cells), exclude_self=True)
+        need_k = max(need_k, int(jnp.max(count)))
+        need_cell = max(need_cell, cell_occ)
+    return _allocate_sph_jax_md(cfg, position, _round_up(int(math.ceil(growth * need_k))),
+                                cell_capacity=int(math.ceil(growth * need_cell)))
+
+
+def _update_sph_jax_md(cfg, position, nbrs, axis_name=None) -> SphNeighbors:
+    search = _sph_search(cfg)
+    capacity = nbrs.idx.shape[1]
+
+    def rebuild(_):
+        cells = search.cell_fns.update(position, nbrs.cells)
+        idx, count = _build(search, cells, position, position, capacity, exclude_self=True)
+        overflow = nbrs.overflow | cells.did_buffer_overflow | jnp.any(count > capacity)
+        return SphNeighbors(idx, cells, position, overflow, nbrs.rebuilds + 1)
+
+    moved2 = _across_members(jnp.max(jnp.sum((position - nbrs.reference) ** 2, axis=1)), axis_name)
+    return jax.lax.cond(moved2 > (0.5 * search.skin) ** 2, rebuild, lambda _: nbrs, None)
+
+
+# ---- the SPH–SPH list: one entry point per operation, the builder chosen by cfg.sph_search --------
+
+def allocate_sph(cfg, position, capacity: int | None = None, headroom: float = 1.1,
+                 cell_capacity: int | None = None) -> SphNeighbors:
+    """Build the SPH–SPH list on the host.
+
+    capacity: K; default ``cfg.nbr_capacity`` or ``ceil(headroom × current occupancy) + 2`` rounded
+    up to a multiple of ``K_MULTIPLE``. cell_capacity: candidate slots per particle
+    (:class:`StripCells`) or particles per cell of jax-md's cell list; default a headroom over the
+    current maximum. Changing either recompiles the scene."""
+    fn = _allocate_sph_jax_md if cfg.sph_search == "jax_md" else _allocate_sph_strips
+    return fn(cfg, jnp.asarray(position), capacity, headroom, cell_capacity)
+
+
+def reallocate_sph(cfg, nbrs: SphNeighbors, position, seen_positions, growth: float = 1.15) -> SphNeighbors:
+    """After an overflow: a fresh list at ``position`` whose neighbour and cell capacities cover
+    every configuration in ``seen_positions`` (e.g. the chunk's start and its overflowed end) with
+    ``growth`` headroom, and strictly exceed the capacities that overflowed."""
+    fn = _reallocate_sph_jax_md if cfg.sph_search == "jax_md" else _reallocate_sph_strips
+    return fn(cfg, nbrs, position, seen_positions, growth)
+
+
+def update_sph(cfg, position, nbrs: SphNeighbors, axis_name=None) -> SphNeighbors:
+    """Jit-safe Verlet update: rebuild at fixed capacities only when some particle has moved
+    more than skin/2 since the last build (then no pair within 2h can be missing)."""
+    fn = _update_sph_jax_md if cfg.sph_search == "jax_md" else _update_sph_strips
+    return fn(cfg, position, nbrs, axis_name)
 
 def overflowed(nbrs) -> jnp.ndarray:
     """True if a list (or its cell list) ran out of capacity since allocation."""

@@ -204,3 +204,27 @@ def test_run_recovers_from_overflow(dam_break_runs):
         a, b = np.asarray(getattr(tight.state, field)), np.asarray(getattr(ample.state, field))
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12 * np.max(np.abs(b)), err_msg=field)
     np.testing.assert_allclose(tight.frames["position"], ample.frames["position"], rtol=0, atol=1e-12)
+
+
+def test_jax_md_builder_gives_the_same_pairs(jittered):
+    """cfg.sph_search = "jax_md" (jax-md's cell list, the design's original builder): the same pair
+    sets as brute force at allocation and after a Verlet rebuild, and an overflow when a cell
+    fills beyond its capacity, recovered by reallocate_sph."""
+    cfg_s, pos, _ = jittered
+    cfg = cfg_s.replace(sph_search="jax_md")
+    nbrs = neighbors.allocate_sph(cfg, jnp.asarray(pos))
+    assert list_pairs(nbrs.idx, len(pos)) == brute_pairs(pos, cfg.cutoff)
+    rng = np.random.default_rng(8)
+    far = np.clip(pos + rng.uniform(-0.05, 0.05, pos.shape), 0.0, BOX - 1e-9)
+    rebuilt = jax.jit(functools.partial(neighbors.update_sph, cfg))(jnp.asarray(far), nbrs)
+    assert int(rebuilt.rebuilds) == 1 and not bool(neighbors.overflowed(rebuilt))
+    assert list_pairs(rebuilt.idx, len(pos)) == brute_pairs(far, cfg.cutoff)
+    squeezed = far.copy()
+    squeezed[:40] = cluster(40)  # 40 particles into one cell: more than its capacity
+    over = jax.jit(functools.partial(neighbors.update_sph, cfg))(jnp.asarray(squeezed), rebuilt)
+    assert bool(neighbors.overflowed(over))
+    fresh = neighbors.reallocate_sph(cfg, over, jnp.asarray(squeezed), [far, squeezed])
+    assert not bool(neighbors.overflowed(fresh))
+    assert list_pairs(fresh.idx, len(pos)) == brute_pairs(squeezed, cfg.cutoff)
+    with pytest.raises(ValueError, match="sph_search"):
+        cfg_s.replace(sph_search="octree")
