@@ -189,6 +189,26 @@ def trace_count() -> int:
     return _TRACES["rollout"]
 
 
+def _drift_bodies(bodies, dt):
+    """First half kick and drift of the bodies of a :class:`DemState` or :class:`RigidState`
+    (translation and rotation, eqs. 14–15): returns (v½, ω½, the bodies at the new position and
+    angle with the predicted velocities v½ + ½Δt a, ω½ + ½Δt α at which the rates are evaluated)."""
+    half = 0.5 * dt
+    v_half = bodies.velocity + half * bodies.acceleration
+    w_half = bodies.omega + half * bodies.angular_acceleration
+    pred = bodies._replace(position=bodies.position + dt * v_half, angle=bodies.angle + dt * w_half,
+                           velocity=v_half + half * bodies.acceleration,
+                           omega=w_half + half * bodies.angular_acceleration)
+    return v_half, w_half, pred
+
+
+def _kick_bodies(pred, v_half, w_half, acceleration, angular_acceleration, half, **rates):
+    """Second half kick of :func:`_drift_bodies`' bodies with the new rates; ``rates``: other
+    fields to store (spring histories, coupling forces)."""
+    return pred._replace(velocity=v_half + half * acceleration, omega=w_half + half * angular_acceleration,
+                         acceleration=acceleration, angular_acceleration=angular_acceleration, **rates)
+
+
 def make_step(cfg, member_axis=None):
     """``step(params, state, nbrs) -> (state, nbrs)``: one leapfrog step with error bits.
     ``member_axis``: name of an enclosing ensemble vmap axis (the neighbour-rebuild decision is
@@ -217,23 +237,14 @@ def make_step(cfg, member_axis=None):
         if has_rigid:
             # Rigid bodies: the same kick–drift–kick on (X, V) and (θ, ω); their particles are placed
             # exactly on the moved body (x_j = X + R(θ) o_j), not drifted one by one.
-            rs = state.rigid
-            rv_half = rs.velocity + half * rs.acceleration
-            rw_half = rs.omega + half * rs.angular_acceleration
-            rs_pred = rs._replace(position=rs.position + dt * rv_half, angle=rs.angle + dt * rw_half,
-                                  velocity=rv_half + half * rs.acceleration,
-                                  omega=rw_half + half * rs.angular_acceleration)
+            rv_half, rw_half, rs_pred = _drift_bodies(state.rigid, dt)
             x_j, v_j = rigid.particle_kinematics(rs_pred)
             position = position.at[r0:r1].set(x_j)
             pred = pred._replace(position=position, velocity=pred.velocity.at[r0:r1].set(v_j), rigid=rs_pred)
         dem_position = None
         if has_dem:
-            d = state.dem
-            dv_half = d.velocity + half * d.acceleration
-            w_half = d.omega + half * d.angular_acceleration
-            dem_position = d.position + dt * dv_half
-            d_pred = d._replace(position=dem_position, angle=d.angle + dt * w_half,
-                                velocity=dv_half + half * d.acceleration, omega=w_half + half * d.angular_acceleration)
+            dv_half, w_half, d_pred = _drift_bodies(state.dem, dt)
+            dem_position = d_pred.position
             pred = pred._replace(dem=d_pred)
         if sm is not None:
             # The stress is a density-like field of the same kick–drift–kick: τ½ = τⁿ + ½Δt τ̇ⁿ, the
@@ -272,19 +283,15 @@ def make_step(cfg, member_axis=None):
         new_dem = None
         if has_dem:
             r = rates.dem
-            new_dem = d_pred._replace(velocity=dv_half + half * r.acceleration,
-                                      omega=w_half + half * r.angular_acceleration,
-                                      acceleration=r.acceleration, angular_acceleration=r.angular_acceleration,
-                                      wall_spring=r.wall_spring, pair_spring=r.pair_spring,
-                                      fluid_force=r.coupling_force, porosity=r.porosity,
-                                      fluid_velocity=r.fluid_velocity)
+            new_dem = _kick_bodies(d_pred, dv_half, w_half, r.acceleration, r.angular_acceleration, half,
+                                   wall_spring=r.wall_spring, pair_spring=r.pair_spring,
+                                   fluid_force=r.coupling_force, porosity=r.porosity,
+                                   fluid_velocity=r.fluid_velocity)
         new_rigid = None
         if has_rigid:
             rr = rates.rigid
-            new_rigid = rs_pred._replace(velocity=rv_half + half * rr.acceleration,
-                                         omega=rw_half + half * rr.angular_acceleration,
-                                         acceleration=rr.acceleration, angular_acceleration=rr.angular_acceleration,
-                                         contact_force=rr.contact_force, fluid_force=rr.fluid_force)
+            new_rigid = _kick_bodies(rs_pred, rv_half, rw_half, rr.acceleration, rr.angular_acceleration, half,
+                                     contact_force=rr.contact_force, fluid_force=rr.fluid_force)
             velocity = velocity.at[r0:r1].set(rigid.particle_kinematics(new_rigid)[1])
         state = state._replace(position=position, velocity=velocity, density=density,
                                acceleration=rates.acceleration, density_rate=rates.density_rate,

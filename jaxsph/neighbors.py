@@ -440,8 +440,9 @@ def _allocate_sph_jax_md(cfg, position, capacity=None, headroom=1.1, cell_capaci
     return SphNeighbors(idx, cells, position, jnp.asarray(cells.did_buffer_overflow), jnp.zeros((), jnp.int32))
 
 
-def _reallocate_sph_jax_md(cfg, nbrs, position, seen_positions, growth=1.15) -> SphNeighbors:
-    search = _sph_search(cfg)
+def _self_list_needs(cfg, search: _CellSearch, nbrs, seen_positions) -> tuple:
+    """(K, cell capacity) a self-list on jax-md's cell list needs for every configuration in
+    ``seen_positions``, at least one more than ``nbrs`` has (host side; reallocation after overflow)."""
     need_k, need_cell = nbrs.idx.shape[1] + 1, nbrs.cells.cell_capacity + 1
     for pos in seen_positions:
         pos = jnp.asarray(pos)
@@ -450,6 +451,12 @@ def _reallocate_sph_jax_md(cfg, nbrs, position, seen_positions, growth=1.15) -> 
         _, count = _build(search, cells, pos, pos, _max_candidates(cfg, cells), exclude_self=True)
         need_k = max(need_k, int(jnp.max(count)))
         need_cell = max(need_cell, cell_occ)
+    return need_k, need_cell
+
+
+def _reallocate_sph_jax_md(cfg, nbrs, position, seen_positions, growth=1.15) -> SphNeighbors:
+    search = _sph_search(cfg)
+    need_k, need_cell = _self_list_needs(cfg, search, nbrs, seen_positions)
     return _allocate_sph_jax_md(cfg, position, _round_up(int(math.ceil(growth * need_k))),
                                 cell_capacity=int(math.ceil(growth * need_cell)))
 
@@ -637,14 +644,7 @@ def update_dem(cfg, position, nbrs: DemNeighbors, axis_name=None) -> DemNeighbor
 
 def reallocate_dem(cfg, nbrs: DemNeighbors, position, seen_positions, growth: float = 1.5) -> DemNeighbors:
     search = _dem_search(cfg)
-    need_k, need_cell = nbrs.idx.shape[1] + 1, nbrs.cells.cell_capacity + 1
-    for pos in seen_positions:
-        pos = jnp.asarray(pos)
-        cell_occ = _cell_occupancy(search, pos)
-        cells = _allocate_cells(search, pos, max(nbrs.cells.cell_capacity, cell_occ))
-        _, count = _build(search, cells, pos, pos, _max_candidates(cfg, cells), exclude_self=True)
-        need_k = max(need_k, int(jnp.max(count)))
-        need_cell = max(need_cell, cell_occ)
+    need_k, need_cell = _self_list_needs(cfg, search, nbrs, seen_positions)
     return allocate_dem(cfg, position, int(math.ceil(growth * need_k)), int(math.ceil(growth * need_cell)))
 
 

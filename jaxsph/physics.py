@@ -435,7 +435,6 @@ def make_interface_rhs(cfg):
     until it blew up). The artificial stress stays solid–solid. No laminar viscosity or δ-diffusion
     across the interface (the densities differ ×9 between water and copper). The wall rows take no
     part. AV work on the solid side is counted in its heat (half of each pair's)."""
-    sm, fm = cfg.physics.solid, cfg.physics.fluid
     kernel = get_kernel(cfg.kernel)
     fluid_pressure = make_pressure(cfg)
     solid_pressure = make_solid_pressure(cfg)
@@ -584,14 +583,12 @@ def make_rhs(cfg):
         r0, r1 = cfg.phases["rigid"]
         x_j, v_j = state.position[r0:r1], state.velocity[r0:r1]
         zero_j = jnp.zeros((cfg.n_rigid,), x_j.dtype)
-        force = torque = 0.0
-        fluid_force = jnp.zeros_like(rs.velocity)
-        contact_force = jnp.zeros_like(rs.velocity)
+        fluid_force = contact_force = jnp.zeros_like(rs.velocity)
+        torque = jnp.zeros_like(rs.omega)
         if rigid_fluid_rhs is not None:
             acc_j, drho_j = rigid_fluid_rhs(params, state.position, state.velocity, state.density, state.mass, idx)
-            fluid_force, t_f = rigid.body_loads(rs, x_j, state.mass[r0:r1, None] * acc_j, zero_j, cfg.n_bodies)
+            fluid_force, torque = rigid.body_loads(rs, x_j, state.mass[r0:r1, None] * acc_j, zero_j, cfg.n_bodies)
             drho = drho.at[r0:r1].set(drho_j)
-            force, torque = fluid_force, t_f
         if cfg.rigid_solid_contact:
             rm, rp = ph.rigid, params.rigid
             pen = dem.penalty_contacts(params.dt, rp.penetration, cfg.dx, x_j, v_j, rs.omega[rs.body], zero_j,
@@ -600,11 +597,9 @@ def make_rhs(cfg):
                                        friction=rp.friction if rm.solid_friction_cap else None,
                                        contact_point="particle")
             contact_force, t_c = rigid.body_loads(rs, x_j, pen.dem_force, pen.dem_torque, cfg.n_bodies)
-            force, torque = force + contact_force, torque + t_c
+            torque = torque + t_c
             acc = acc + pen.sph_force / state.mass[:, None]
-        force = force + jnp.zeros_like(rs.velocity)
-        torque = torque + jnp.zeros_like(rs.omega)
-        body_acc = force / rs.mass[:, None]
+        body_acc = (fluid_force + contact_force) / rs.mass[:, None]
         if ph.gravity:
             body_acc = body_acc + params.gravity
         return acc, drho, RigidRates(body_acc, torque / rs.inertia, contact_force, fluid_force)
@@ -636,7 +631,7 @@ def make_rhs(cfg):
         if interface_rhs is not None:
             acc_fi, drho_fi, acc_si, heat_si = interface_rhs(params, state.position, state.velocity, state.density,
                                                              state.mass, state.solid.stress, idx)
-            nf, (s0, s1) = cfg.n_fluid, cfg.solid_range
+            nf = cfg.n_fluid
             acc_parts[0] = acc_parts[0].at[:nf].add(acc_fi)
             drho_parts[0] = drho_parts[0].at[:nf].add(drho_fi)
             acc_parts[1] = acc_parts[1] + acc_si
