@@ -83,7 +83,7 @@ def test_plate_period_and_amplitude_regression():
     # Known gap (issue #4 note): at 8 particles across H the period is +10.8 % above the
     # thin-plate 0.2541 s (the issue asks 5 %): the kernel sums near the free faces soften bending
     # (a free–free beam without a clamp shows the same; the artificial stress adds a little: with
-    # ε = 0.1 instead of 0.3 it is +8.3 %). At 16 across, validate's CI size, it is +4.6 %. This
+    # ε = 0.1 instead of 0.3 it is +8.3 %). At 16 across, validate's CI size, it is +4.4 %. This
     # test pins the 8-across accuracy and the non-growing amplitude.
     cfg, params, state = oscillating_plate.build(vf=0.01, alpha=1.0, dtype="float32")
     assert abs(cfg.extra("period") - 0.2541) < 2e-4  # the scene's theory value
