@@ -279,6 +279,9 @@ class SceneConfig:
     n_rigid: int = 0  # SPH particles of rigid bodies (the last phase; physics.rigid)
     n_bodies: int = 0  # rigid bodies they make up
     skin: float = 0.0  # Verlet skin [m]; 0 -> 0.25 h
+    # Verlet skin of the pairs with a dynamic-wall particle [m]; 0 -> 0.5 h (neighbors: walls never
+    # move, so such a pair is missed only once the other particle alone has moved this far)
+    wall_skin: float = 0.0
     nbr_capacity: int = 0  # max SPH neighbours per particle K; 0 -> estimated at allocation
     point_capacity: int = 0  # max SPH particles within 2 h_c of a point; 0 -> estimated
     dtype: str = "float32"
@@ -306,6 +309,8 @@ class SceneConfig:
                 raise ValueError(f"box[{i}] = {b}: must be >= 3 x the search cutoff 2h + skin = {3 * self.cutoff}")
         if self.skin < 0:
             raise ValueError(f"skin = {self.skin}: must be >= 0")
+        if self.wall_skin < 0:
+            raise ValueError(f"wall_skin = {self.wall_skin}: must be >= 0")
         for name in ("n_fluid", "n_wall", "n_points", "n_solid", "n_support", "n_rigid", "n_bodies", "nbr_capacity", "point_capacity"):
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 0):
@@ -432,6 +437,16 @@ class SceneConfig:
     def cutoff(self) -> float:
         """Neighbour-list radius: kernel support 2h plus the Verlet skin."""
         return SUPPORT * self.h + self.verlet_skin
+
+    @property
+    def verlet_wall_skin(self) -> float:
+        return self.wall_skin if self.wall_skin > 0 else 0.5 * self.h
+
+    @property
+    def wall_cutoff(self) -> float:
+        """Neighbour-list radius of the pairs with a dynamic-wall particle (strip builder):
+        2h plus the wall skin."""
+        return SUPPORT * self.h + self.verlet_wall_skin
 
     def extra(self, key, default=None):
         return dict(self.extras).get(key, default)

@@ -151,25 +151,36 @@ STRIP_REACH = 2  # SPH–SPH grid cells have sides >= cutoff / STRIP_REACH: pair
 
 class _StripGrid(NamedTuple):
     """Static cell grid of the SPH–SPH search (hashable, cached per scene): cells of side
-    >= cutoff / reach, flat index x-fastest, so the 2·reach + 1 cells of a row along x are
-    contiguous in the cell-sorted particle order (a *strip*)."""
+    >= max(cutoff, wall_cutoff) / reach, flat index x-fastest, so the 2·reach + 1 cells of a row
+    along x are contiguous in the cell-sorted particle order (a *strip*).
+
+    ``static`` (start, stop): the dynamic-wall rows, or None. They are sorted after all other
+    particles, so every particle has two sets of strips, the moving particles' and the walls'; a
+    candidate's kind is then known from its slot, without a gather. Pairs with a wall are listed
+    up to ``wall_cutoff``, all others up to ``cutoff`` (see _sph_list_stale for why)."""
 
     cells_per_side: tuple
     cell_size: tuple
     reach: int
     cutoff: float  # pair radius incl. skin [m]
     skin: float
+    wall_cutoff: float  # radius of the pairs with a wall particle [m]
+    wall_skin: float
+    static: Optional[tuple]
 
 
 @functools.lru_cache(maxsize=64)
-def _strip_grid(box: tuple, radius: float, skin: float, reach: int = STRIP_REACH) -> _StripGrid:
-    cutoff = radius + skin
+def _strip_grid(box: tuple, radius: float, skin: float, wall_skin: Optional[float] = None,
+                static: Optional[tuple] = None, reach: int = STRIP_REACH) -> _StripGrid:
+    wall_skin = skin if wall_skin is None or static is None else wall_skin
+    cutoff, wall_cutoff = radius + skin, radius + wall_skin
+    widest = max(cutoff, wall_cutoff)
     box_np = np.asarray(box, dtype=np.float64)
-    if np.any(box_np < 3 * cutoff):
-        raise ValueError(f"box = {box}: must be >= 3 x the search cutoff {cutoff} per side")
-    cells_per_side = np.floor(box_np * reach / cutoff).astype(int)
+    if np.any(box_np < 3 * widest):
+        raise ValueError(f"box = {box}: must be >= 3 x the search cutoff {widest} per side")
+    cells_per_side = np.floor(box_np * reach / widest).astype(int)
     return _StripGrid(tuple(int(c) for c in cells_per_side), tuple(float(c) for c in box_np / cells_per_side),
-                      reach, cutoff, skin)
+                      reach, cutoff, skin, wall_cutoff, wall_skin, static)
 
 
 @functools.partial(jax.tree_util.register_dataclass, data_fields=["did_buffer_overflow"],
@@ -204,33 +215,47 @@ def _strips(grid: _StripGrid, position):
     """Cell-sorted order of the particles and, for each particle, its strips in that order.
 
     Returns ``(order [N], start [N, S], length [N, S])``: ``order[start + i]``, i < length, are the
-    particles of strip j (S = (2·reach + 1)^(d-1) strips: the rows of 2·reach + 1 cells along x
-    around the particle's cell, one for each offset of its other cell coordinates; cut at the box
-    edge). Positions outside the box count in the edge cells (they are flagged elsewhere).
+    particles of strip j (the rows of 2·reach + 1 cells along x around the particle's cell, one for
+    each offset of its other cell coordinates, cut at the box edge: (2·reach + 1)^(d-1) strips).
+    With ``grid.static`` the walls are sorted after every other particle and S is twice that: the
+    moving particles' strips, then the walls' (empty for the wall rows, whose wall pairs add
+    nothing). Positions outside the box count in the edge cells (they are flagged elsewhere).
     """
     n, dim = position.shape
     cps, m = grid.cells_per_side, grid.reach
+    n_cells = int(np.prod(cps))
     cps_arr = jnp.asarray(cps, jnp.int32)
     cell = jnp.floor(position / jnp.asarray(grid.cell_size, position.dtype)).astype(jnp.int32)
     cell = jnp.clip(cell, 0, cps_arr - 1)  # [N, d]
     mult = [int(np.prod(cps[:d])) for d in range(dim)]
     flat = sum(cell[:, d] * mult[d] for d in range(dim))
-    order = _cell_order(flat, int(np.prod(cps)))
+    groups = 1
+    row_static = None
+    if grid.static is not None:
+        a, b = grid.static
+        ids = jnp.arange(n, dtype=jnp.int32)
+        row_static = (ids >= a) & (ids < b)
+        flat = flat + jnp.where(row_static, n_cells, 0)  # walls: the second copy of the grid
+        groups = 2
+    order = _cell_order(flat, groups * n_cells)
     # first sorted position of every cell: an exclusive running count (one scatter-add of N)
-    counts = jnp.zeros((int(np.prod(cps)),), jnp.int32).at[flat].add(1)
+    counts = jnp.zeros((groups * n_cells,), jnp.int32).at[flat].add(1)
     first = jnp.concatenate([jnp.zeros((1,), jnp.int32), jnp.cumsum(counts, dtype=jnp.int32)])
     x_lo = jnp.maximum(cell[:, 0] - m, 0)
     x_hi = jnp.minimum(cell[:, 0] + m, cps[0] - 1) + 1
     starts, lengths = [], []
-    for offset in itertools.product(range(-m, m + 1), repeat=dim - 1):
-        row, inside = 0, jnp.ones((n,), bool)
-        for d, o in enumerate(offset, start=1):
-            c = cell[:, d] + o
-            inside = inside & (c >= 0) & (c < cps[d])
-            row = row + jnp.clip(c, 0, cps[d] - 1) * mult[d]
-        lo = first[row + x_lo]
-        starts.append(lo)
-        lengths.append(jnp.where(inside, first[row + x_hi] - lo, 0))
+    for group in range(groups):
+        for offset in itertools.product(range(-m, m + 1), repeat=dim - 1):
+            row, inside = group * n_cells, jnp.ones((n,), bool)
+            for d, o in enumerate(offset, start=1):
+                c = cell[:, d] + o
+                inside = inside & (c >= 0) & (c < cps[d])
+                row = row + jnp.clip(c, 0, cps[d] - 1) * mult[d]
+            if group == 1:
+                inside = inside & ~row_static
+            lo = first[row + x_lo]
+            starts.append(lo)
+            lengths.append(jnp.where(inside, first[row + x_hi] - lo, 0))
     return order, jnp.stack(starts, axis=1), jnp.stack(lengths, axis=1)
 
 
@@ -270,9 +295,13 @@ def _build_sph(grid: _StripGrid, position, capacity, cell_capacity):
     candidates is found by arithmetic on its strips' starts and lengths, so every candidate slot
     holds a real candidate up to the particle's own total (~81 of ``cell_capacity`` ~100). Rows
     with more than ``cell_capacity`` candidates keep the first ones; ``candidates`` tells.
+    With walls (``grid.static``) a pair with a wall particle is kept up to ``grid.wall_cutoff``,
+    any other up to ``grid.cutoff``; wall rows hold only their non-wall neighbours, first.
     """
     n, dim = position.shape
     order, start, length = _strips(grid, position)
+    n_strips = start.shape[1]
+    moving_strips = n_strips // 2 if grid.static is not None else n_strips
     before = jnp.cumsum(length, axis=1) - length  # candidates in the earlier strips [N, S]
     total = before[:, -1] + length[:, -1]
     rank = jnp.zeros((n,), jnp.int32).at[order].set(jnp.arange(n, dtype=jnp.int32))  # own sorted position
@@ -280,19 +309,27 @@ def _build_sph(grid: _StripGrid, position, capacity, cell_capacity):
     sorted_cols = tuple(position[order, d] for d in range(dim))
     order_pad = jnp.concatenate([order, jnp.full((1,), n, jnp.int32)])
     k = jnp.arange(cell_capacity, dtype=jnp.int32)[None, :]
+    ids = jnp.arange(n, dtype=jnp.int32)
+    cut2, wall_cut2 = grid.cutoff * grid.cutoff, grid.wall_cutoff * grid.wall_cutoff
 
-    def rows(pos_a, start_a, before_a, total_a, rank_a):
+    def rows(pos_a, start_a, before_a, total_a, rank_a, id_a):
         slot = start_a[:, :1] + k  # position in the sorted order of candidate k
-        for j in range(1, start_a.shape[1]):
+        for j in range(1, n_strips):
             slot = jnp.where(k >= before_a[:, j:j + 1], start_a[:, j:j + 1] - before_a[:, j:j + 1] + k, slot)
         valid = k < total_a[:, None]
         slot = jnp.where(valid, slot, 0)
         r2 = sum((pos_a[:, d:d + 1] - _take(sorted_cols[d], slot)) ** 2 for d in range(dim))
-        mask = valid & (r2 < grid.cutoff * grid.cutoff) & (slot != rank_a[:, None])
+        if grid.static is None:
+            near = r2 < cut2
+        else:
+            a, b = grid.static
+            wall_pair = (k >= before_a[:, moving_strips:moving_strips + 1]) | ((id_a >= a) & (id_a < b))[:, None]
+            near = r2 < jnp.where(wall_pair, wall_cut2, cut2)
+        mask = valid & near & (slot != rank_a[:, None])
         slot, count = _compact(mask, slot, capacity, n)
         return _take(order_pad, slot), count
 
-    idx, count = _map_row_blocks(rows, (position, start, before, total, rank), BUILD_ROW_BLOCK)
+    idx, count = _map_row_blocks(rows, (position, start, before, total, rank, ids), BUILD_ROW_BLOCK)
     return idx, count, total
 
 
@@ -315,7 +352,14 @@ class SphNeighbors(NamedTuple):
 
 
 def _sph_grid(cfg) -> _StripGrid:
-    return _strip_grid(tuple(float(b) for b in cfg.box), SUPPORT * cfg.h, cfg.verlet_skin)
+    return _strip_grid(tuple(float(b) for b in cfg.box), SUPPORT * cfg.h, cfg.verlet_skin, cfg.verlet_wall_skin,
+                       _wall_range(cfg))
+
+
+def _wall_skin(cfg) -> float:
+    """Skin of the pairs with a wall particle in the scene's list: the wall skin for the strip
+    builder, the one skin for jax-md's (a single radius)."""
+    return _sph_grid(cfg).wall_skin if cfg.sph_search == "strips" else cfg.verlet_skin
 
 
 def occupancy(idx) -> int:
@@ -404,6 +448,31 @@ def _wall_overflow(cfg, count, capacity: int):
     return jnp.zeros((), bool) if count is None else jnp.any(count > wall_capacity(capacity))
 
 
+def _split_counts(cfg, count):
+    """Neighbour counts of a strip list [N] -> (the moving rows' [N - n_wall], the wall rows' or
+    None)."""
+    rows = _wall_range(cfg)
+    if rows is None:
+        return count, None
+    a, b = rows
+    return jnp.concatenate([count[:a], count[b:]]), count[a:b]
+
+
+def _strips_need(cfg, count) -> int:
+    """The K a strip list needs for counts ``count`` [N] (host side): the largest moving row's
+    count, and twice the largest wall row's (wall rows read wall_capacity(K) = K/2 slots)."""
+    moving, walls = _split_counts(cfg, count)
+    need = int(jnp.max(moving)) if moving.shape[0] else 0
+    return need if walls is None or walls.shape[0] == 0 else max(need, 2 * int(jnp.max(walls)))
+
+
+def _strips_overflow(cfg, count, capacity: int):
+    """[] bool: some moving row has more than K neighbours or some wall row more than wall_capacity(K)."""
+    moving, walls = _split_counts(cfg, count)
+    over = jnp.any(moving > capacity)
+    return over if walls is None else over | jnp.any(walls > wall_capacity(capacity))
+
+
 def _allocate_sph_strips(cfg, position, capacity: int | None = None, headroom: float = 1.1,
                          cell_capacity: int | None = None) -> SphNeighbors:
     """Build the SPH–SPH list on the host (strip builder).
@@ -419,13 +488,12 @@ def _allocate_sph_strips(cfg, position, capacity: int | None = None, headroom: f
     if cell_capacity is None:
         cell_capacity = int(math.ceil(CELL_HEADROOM * need))
     cell_capacity = max(int(cell_capacity), 1)
-    idx_all, count, _ = _build_sph(grid, position, cell_capacity, cell_capacity)
+    _, count, _ = _build_sph(grid, position, cell_capacity, cell_capacity)
     occ = int(jnp.max(count))
     if capacity is None:
         capacity = cfg.nbr_capacity or _round_up(int(math.ceil(headroom * occ)) + 2)
-    capacity = max(int(capacity), occ, _wall_need(cfg, idx_all), 1)
+    capacity = max(int(capacity), _strips_need(cfg, count), 1)
     idx, _, _ = _build_sph(grid, position, capacity, cell_capacity)
-    idx, _ = _walls_moving_only_jit(cfg, idx)
     over = jnp.asarray(need > cell_capacity)
     return SphNeighbors(idx, StripCells(over, cell_capacity), position, over, jnp.zeros((), jnp.int32))
 
@@ -439,8 +507,8 @@ def _reallocate_sph_strips(cfg, nbrs: SphNeighbors, position, seen_positions, gr
     for pos in seen_positions:
         pos = jnp.asarray(pos)
         cand = _sph_candidates(grid, pos)
-        idx_all, count, _ = _build_sph(grid, pos, max(cand, 1), max(cand, 1))
-        need_k = max(need_k, int(jnp.max(count)), _wall_need(cfg, idx_all))
+        _, count, _ = _build_sph(grid, pos, max(cand, 1), max(cand, 1))
+        need_k = max(need_k, _strips_need(cfg, count))
         need_cell = max(need_cell, cand)
     return _allocate_sph_strips(cfg, position, _round_up(int(math.ceil(growth * need_k))),
                                 cell_capacity=int(math.ceil(growth * need_cell)))
@@ -464,10 +532,16 @@ def _across_members(moved2, axis_name):
 #     diameter of the box spanned by the displacements of the two cells' particles;
 #   * a pair in cells further apart has R >= g and needs |d_a - d_b| > g - 2h, i.e. 2 max|d| > g - 2h.
 # The list is kept while either test proves that no pair is missing. Measured on the 20k dam break
-# (T = 1 -> 2, f32, 2-core CPU): 281 rebuilds instead of 529 (it is the fluid sliding over the
-# static walls that still forces most of them), 0.875x the time of a step; g = 2 cutoff gave the
-# same rebuild count. The test costs ~0.2 ms a step (four segment reductions of N).
-STALE_CELL = 1.5  # coarse cells of side >= STALE_CELL x cutoff
+# (T = 1 -> 2, f32, 2-core CPU): 281 rebuilds instead of 529, 0.875x the time of a step; g = 2 cutoff
+# gave the same count.
+# Walls: what then forced most rebuilds was fluid sliding over the static walls, a relative move
+# equal to the fluid's own. The strip builder therefore lists the pairs with a wall particle up to
+# 2h + wall skin (0.5 h by default, twice the skin), and the displacement boxes above hold the moving
+# particles only; a wall pair is covered by |d_a - d_b| <= max|d| near the walls + max|d| of the walls
+# (0: they never move) <= wall skin, with max|d| near the walls over the coarse cells that hold or
+# touch a wall particle. On the 20k dam break (T = 1.5 -> 2.0): 55 rebuilds instead of 108; with
+# the walls ignored altogether, 42.
+STALE_CELL = 1.5  # coarse cells of side >= STALE_CELL x cutoff (and >= the wall cutoff)
 
 
 class _StaleGrid(NamedTuple):
@@ -478,15 +552,20 @@ class _StaleGrid(NamedTuple):
     radius: float  # kernel support 2h [m]
     skin: float
     side: float  # g: the smallest coarse cell side [m]
+    wall_skin: float
+    static: Optional[tuple]  # (start, stop) of the wall rows, or None
 
 
 @functools.lru_cache(maxsize=64)
-def _stale_grid(box: tuple, radius: float, skin: float) -> _StaleGrid:
+def _stale_grid(box: tuple, radius: float, skin: float, wall_skin: Optional[float] = None,
+                static: Optional[tuple] = None) -> _StaleGrid:
+    wall_skin = skin if wall_skin is None or static is None else wall_skin
     box_np = np.asarray(box, dtype=np.float64)
-    cells_per_side = np.maximum(np.floor(box_np / (STALE_CELL * (radius + skin))).astype(int), 1)
+    side = max(STALE_CELL * (radius + skin), radius + wall_skin)
+    cells_per_side = np.maximum(np.floor(box_np / side).astype(int), 1)
     size = box_np / cells_per_side
     return _StaleGrid(tuple(int(c) for c in cells_per_side), tuple(float(c) for c in size), radius, skin,
-                      float(np.min(size)))
+                      float(np.min(size)), wall_skin, static)
 
 
 def _box_diameter2(hi_a, lo_a, hi_b, lo_b):
@@ -497,41 +576,81 @@ def _box_diameter2(hi_a, lo_a, hi_b, lo_b):
     return jnp.max(jnp.sum(w * w, axis=-1))
 
 
-def _relative_move2(grid: _StaleGrid, position, reference):
-    """Upper bound on |d_a - d_b|² over all pairs whose build positions lie in the same or adjacent
-    coarse cells (see above): [] float."""
-    dim = position.shape[1]
+def _adjacent_offsets(dim):
+    """Each pair of adjacent cells once: the offsets o with first non-zero component > 0."""
+    return [o for o in itertools.product((-1, 0, 1), repeat=dim) if next((c for c in o if c != 0), 0) > 0]
+
+
+def _shifted(shape, o):
+    """Index pairs (a, b) of a [.., y, x] grid with cell b = cell a + o (o in x-first order)."""
+    a = tuple(slice(max(c, 0), n + min(c, 0)) for c, n in zip(reversed(o), shape))
+    b = tuple(slice(max(-c, 0), n + min(-c, 0)) for c, n in zip(reversed(o), shape))
+    return a, b
+
+
+def _coarse_cell(grid: _StaleGrid, points):
+    """Flat coarse-cell index [M] of points [M, d] (x fastest; clipped to the grid)."""
     cps = grid.cells_per_side
-    d = position - reference
-    cell = jnp.floor(reference / jnp.asarray(grid.cell_size, reference.dtype)).astype(jnp.int32)
+    cell = jnp.floor(points / jnp.asarray(grid.cell_size, points.dtype)).astype(jnp.int32)
     cell = jnp.clip(cell, 0, jnp.asarray(cps, jnp.int32) - 1)
-    flat = sum(cell[:, k] * int(np.prod(cps[:k])) for k in range(dim))
-    shape = tuple(reversed(cps)) + (dim,)  # [.., y, x, d]: flat index x-fastest
-    hi = jax.ops.segment_max(d, flat, num_segments=int(np.prod(cps))).reshape(shape)
-    lo = jax.ops.segment_min(d, flat, num_segments=int(np.prod(cps))).reshape(shape)
-    out = _box_diameter2(hi, lo, hi, lo)
-    # each pair of adjacent cells once: the offsets o with first non-zero component > 0
-    for o in itertools.product((-1, 0, 1), repeat=dim):
-        if next((c for c in o if c != 0), 0) <= 0:
-            continue
-        a = tuple(slice(max(c, 0), n + min(c, 0)) for c, n in zip(reversed(o), shape[:-1]))
-        b = tuple(slice(max(-c, 0), n + min(-c, 0)) for c, n in zip(reversed(o), shape[:-1]))
-        out = jnp.maximum(out, _box_diameter2(hi[a], lo[a], hi[b], lo[b]))
-    return out
+    return sum(cell[:, k] * int(np.prod(cps[:k])) for k in range(points.shape[1]))
+
+
+def _relative_moves2(grid: _StaleGrid, position, reference):
+    """Bounds from the coarse grid: ``(relative, near_walls)``, both [] float.
+
+    relative: upper bound on |d_a - d_b|² over all pairs of moving (non-wall) particles whose build
+    positions lie in the same or adjacent coarse cells (see above). near_walls: the largest |d|² of
+    a moving particle in a coarse cell that holds or touches a wall particle (0 without walls)."""
+    n, dim = position.shape
+    cps = grid.cells_per_side
+    n_cells = int(np.prod(cps))
+    d = position - reference
+    flat = _coarse_cell(grid, reference)
+    if grid.static is not None:  # the walls go to an extra segment, dropped
+        a, b = grid.static
+        ids = jnp.arange(n, dtype=jnp.int32)
+        flat = jnp.where((ids >= a) & (ids < b), n_cells, flat)
+    shape = tuple(reversed(cps))  # [.., y, x]: flat index x-fastest
+    hi = jax.ops.segment_max(d, flat, num_segments=n_cells + 1)[:n_cells].reshape(shape + (dim,))
+    lo = jax.ops.segment_min(d, flat, num_segments=n_cells + 1)[:n_cells].reshape(shape + (dim,))
+    relative = _box_diameter2(hi, lo, hi, lo)
+    for o in _adjacent_offsets(dim):
+        sa, sb = _shifted(shape, o)
+        relative = jnp.maximum(relative, _box_diameter2(hi[sa], lo[sa], hi[sb], lo[sb]))
+    if grid.static is None:
+        return relative, jnp.zeros((), d.dtype)
+    a, b = grid.static
+    wall_cells = jnp.zeros((n_cells,), bool).at[_coarse_cell(grid, reference[a:b])].set(True).reshape(shape)
+    near = wall_cells
+    for o in _adjacent_offsets(dim):
+        sa, sb = _shifted(shape, o)
+        near = near.at[sa].set(near[sa] | wall_cells[sb]).at[sb].set(near[sb] | wall_cells[sa])
+    # |d|² <= Σ_k max(hi_k², lo_k²) for every particle of a cell (empty cells: excluded by hi >= lo)
+    reach2 = jnp.sum(jnp.where(hi >= lo, jnp.maximum(hi * hi, lo * lo), 0.0), axis=-1)
+    return relative, jnp.max(jnp.where(near, reach2, 0.0))
 
 
 def _sph_list_stale(cfg, position, reference, axis_name=None):
     """[] bool: the SPH–SPH list built at ``reference`` may miss a pair within 2h at ``position``
-    (true unless 2 max|d| <= skin, or the relative-displacement bound above holds). Under an
+    (true unless 2 max|d| <= skin, or the relative-displacement bounds above hold). Under an
     ensemble's vmap the decision is shared by all members (:func:`_across_members`)."""
-    grid = _stale_grid(tuple(float(b) for b in cfg.box), SUPPORT * cfg.h, cfg.verlet_skin)
+    static = _wall_range(cfg)
+    grid = _stale_grid(tuple(float(b) for b in cfg.box), SUPPORT * cfg.h, cfg.verlet_skin,
+                       _wall_skin(cfg) if static is not None else None, static)
     position, reference = jax.lax.stop_gradient(position), jax.lax.stop_gradient(reference)
     d = position - reference
-    move2 = 4.0 * jnp.max(jnp.sum(d * d, axis=1))  # (2 max|d|)²
+    d2 = jnp.sum(d * d, axis=1)
+    move2 = 4.0 * jnp.max(d2)  # (2 max|d|)²
     far = (grid.side - grid.radius) ** 2
-    # one number per test, stale where >= 1: (2 max|d|)²/skin², and the larger of the two relative ratios
-    classic = move2 / grid.skin ** 2
-    relative = jnp.maximum(_relative_move2(grid, position, reference) / grid.skin ** 2, move2 / far)
+    relative2, near_walls2 = _relative_moves2(grid, position, reference)
+    # one number per test, stale where >= 1: (2 max|d|)²/skin², and the largest of the relative ratios
+    classic = move2 / min(grid.skin, grid.wall_skin) ** 2
+    relative = jnp.maximum(relative2 / grid.skin ** 2, move2 / far)
+    if static is not None:
+        a, b = static
+        wall_move = jnp.sqrt(near_walls2) + jnp.sqrt(jnp.max(d2[a:b]))
+        relative = jnp.maximum(relative, wall_move * wall_move / grid.wall_skin ** 2)
     return _across_members(jnp.minimum(classic, relative), axis_name) > 1.0
 
 
@@ -542,9 +661,8 @@ def _update_sph_strips(cfg, position, nbrs: SphNeighbors, axis_name=None) -> Sph
 
     def rebuild(_):
         idx, count, candidates = _build_sph(grid, position, capacity, cell_capacity)
-        idx, wall_count = _walls_moving_only(cfg, idx)
         cell_over = jnp.any(candidates > cell_capacity)
-        overflow = nbrs.overflow | cell_over | jnp.any(count > capacity) | _wall_overflow(cfg, wall_count, capacity)
+        overflow = nbrs.overflow | cell_over | _strips_overflow(cfg, count, capacity)
         return SphNeighbors(idx, StripCells(cell_over, cell_capacity), position, overflow, nbrs.rebuilds + 1)
 
     return jax.lax.cond(_sph_list_stale(cfg, position, nbrs.reference, axis_name), rebuild, lambda _: nbrs, None)

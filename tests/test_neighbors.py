@@ -35,6 +35,20 @@ def brute_pairs(pos, radius):
     return set(zip(i.tolist(), j.tolist()))
 
 
+def brute_wall_pairs(pos, cfg, builder="strips"):
+    """All-pairs reference of a scene with dynamic walls: a pair with one wall particle within the
+    wall cutoff 2h + wall skin (strip builder; jax-md's uses one radius, 2h + skin), any other
+    within 2h + skin, and no wall–wall pair (wall rows list only their non-wall neighbours)."""
+    pos = np.asarray(pos)
+    a, b = cfg.wall_range
+    wall = (np.arange(len(pos)) >= a) & (np.arange(len(pos)) < b)
+    d2 = np.sum((pos[:, None, :] - pos[None, :, :]) ** 2, axis=-1)
+    wall_cut = cfg.wall_cutoff if builder == "strips" else cfg.cutoff
+    radius = np.where(wall[:, None] | wall[None, :], wall_cut, cfg.cutoff)
+    i, j = np.nonzero((d2 < radius * radius) & ~np.eye(len(pos), dtype=bool) & ~(wall[:, None] & wall[None, :]))
+    return set(zip(i.tolist(), j.tolist()))
+
+
 def brute_point_pairs(points, pos, radius):
     d2 = np.sum((np.asarray(points)[:, None, :] - np.asarray(pos)[None, :, :]) ** 2, axis=-1)
     m, i = np.nonzero(d2 < radius * radius)
@@ -269,14 +283,12 @@ def test_jax_md_builder_gives_the_same_pairs(jittered):
 def test_wall_rows_list_their_non_wall_neighbours(dam_break_small):
     """Dynamic-wall rows hold only their non-wall neighbours (wall–wall pairs add exactly nothing
     to a wall's density rate), in the first wall_capacity(K) slots; every other row holds all its
-    pairs (brute force), at allocation and after a jit rebuild, for both builders."""
+    pairs (brute force; pairs with a wall particle out to the wall cutoff 2h + 0.5 h with the strip
+    builder), at allocation and after a jit rebuild, for both builders."""
     cfg, _, state = dam_break_small
     n, (a, b) = cfg.n_sph, cfg.wall_range
     pos = np.asarray(state.position)
-
-    def expected(p):
-        ref = brute_pairs(p, cfg.cutoff)
-        return {(i, j) for i, j in ref if not (a <= i < b and a <= j < b)}
+    assert cfg.wall_cutoff == pytest.approx(2.5 * cfg.h, rel=1e-12) and cfg.cutoff == pytest.approx(2.25 * cfg.h)
 
     rng = np.random.default_rng(4)
     moved = pos.copy()
@@ -290,7 +302,7 @@ def test_wall_rows_list_their_non_wall_neighbours(dam_break_small):
         assert int(rebuilt.rebuilds) == 1
         for lst, p in ((nbrs, pos), (rebuilt, moved)):
             assert not bool(neighbors.overflowed(lst))
-            assert list_pairs(lst.idx, n) == expected(p)
+            assert list_pairs(lst.idx, n) == brute_wall_pairs(p, cfg, c.sph_search)
             assert np.all(np.asarray(lst.idx)[a:b, neighbors.wall_capacity(k):] == n)
 
 
@@ -308,17 +320,64 @@ def test_wall_row_overflow_is_flagged_and_recovered(dam_break_small):
     crowd = pos.copy()
     ang = np.linspace(0, 2 * np.pi, 28, endpoint=False)
     crowd[:28] = pos[j] + np.array([0.0, 0.6 * cfg.dx]) + 0.15 * cfg.cutoff * np.stack([np.cos(ang), np.sin(ang)], 1)
-    count = len({i for i in range(28) if np.linalg.norm(crowd[i] - crowd[j]) < cfg.cutoff})
+    count = len({i for i in range(28) if np.linalg.norm(crowd[i] - crowd[j]) < cfg.wall_cutoff})
     assert count > neighbors.wall_capacity(k)
     over = jax.jit(functools.partial(neighbors.update_sph, cfg))(
         jnp.asarray(crowd), nbrs._replace(reference=nbrs.reference + 1.0))
-    assert max(np.bincount([i for i, _ in brute_pairs(crowd, cfg.cutoff)])) <= k  # the rows fit in K
+    assert max(np.bincount([i for i, _ in brute_wall_pairs(crowd, cfg)])) <= k  # the rows fit in K
     assert bool(neighbors.overflowed(over))
     fresh = neighbors.reallocate_sph(cfg, over, jnp.asarray(crowd), [pos, crowd])
     assert not bool(neighbors.overflowed(fresh))
     assert neighbors.wall_capacity(fresh.idx.shape[1]) >= count
-    ref = {(i, m) for i, m in brute_pairs(crowd, cfg.cutoff) if not (a <= i < b and a <= m < b)}
-    assert list_pairs(fresh.idx, n) == ref
+    assert list_pairs(fresh.idx, n) == brute_wall_pairs(crowd, cfg)
+
+
+def test_wall_skin_keeps_the_list_while_fluid_slides_over_walls(dam_break_small):
+    """Walls never move, so a pair with a wall particle, listed out to 2h + wall skin, is missed
+    only once the other particle alone has moved by the wall skin (neighbors._sph_list_stale).
+    All fluid sliding by 0.9 wall skin (1.8 skin: the classic and the old relative test would
+    rebuild) keeps the list, and it still holds every pair within 2h (brute force); by 1.05 wall
+    skin it rebuilds. Random smooth displacement fields of the fluid (translation up to 1.2 wall
+    skin plus a wave): a kept list always holds every pair within 2h, and some are kept although
+    fluid next to the walls moved more than the skin."""
+    cfg, _, state = dam_break_small
+    n, nf = cfg.n_sph, cfg.n_fluid
+    pos = np.asarray(state.position)
+    nbrs = neighbors.allocate_sph(cfg, jnp.asarray(pos), capacity=40)
+    update = _jit_update(cfg)
+    skin, wall_skin = cfg.verlet_skin, cfg.verlet_wall_skin
+    assert wall_skin == pytest.approx(2 * skin)
+
+    def moved_by(shift):
+        p = pos.copy()
+        p[:nf] += shift
+        return p
+
+    def within_support(p):  # every pair within 2h that a list must hold (no wall–wall pair)
+        return brute_wall_pairs(p, cfg.replace(skin=1e-12, wall_skin=1e-12))
+
+    slid = moved_by(np.array([0.9 * wall_skin, 0.0]))
+    kept = update(jnp.asarray(slid), nbrs)
+    assert int(kept.rebuilds) == 0
+    assert within_support(slid) <= list_pairs(kept.idx, n)
+    assert int(update(jnp.asarray(moved_by(np.array([1.05 * wall_skin, 0.0]))), nbrs).rebuilds) == 1
+    rng = np.random.default_rng(21)
+    kept_far = 0
+    for _ in range(10):
+        shift = rng.uniform(-1.2, 1.2, 2) * wall_skin
+        k = rng.uniform(2, 8, 2) * rng.choice([-1, 1], 2)
+        wave = rng.uniform(0, 0.5) * skin * np.sin(pos[:nf] @ k)[:, None] * rng.normal(size=2) / np.sqrt(2)
+        new = pos.copy()
+        new[:nf] += shift + wave
+        new[:nf, 1] = np.maximum(new[:nf, 1], pos[:nf, 1].min() - 0.2 * cfg.dx)  # not through the bed
+        out = update(jnp.asarray(new), nbrs)
+        if int(out.rebuilds) == 0:
+            assert within_support(new) <= list_pairs(out.idx, n)
+            kept_far += np.max(np.linalg.norm(new[:nf] - pos[:nf], axis=1)) > skin
+        else:
+            assert not bool(neighbors.overflowed(out))
+            assert list_pairs(out.idx, n) == brute_wall_pairs(new, cfg)
+    assert kept_far >= 3
 
 
 def test_allocate_at_honours_both_capacities():
