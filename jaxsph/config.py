@@ -279,7 +279,7 @@ class SceneConfig:
     n_rigid: int = 0  # SPH particles of rigid bodies (the last phase; physics.rigid)
     n_bodies: int = 0  # rigid bodies they make up
     skin: float = 0.0  # Verlet skin [m]; 0 -> 0.25 h
-    # Verlet skin of the pairs with a dynamic-wall particle [m]; 0 -> 0.5 h (neighbors: walls never
+    # Verlet skin of the pairs with a dynamic-wall particle [m]; 0 -> 0.4 h (neighbors: walls never
     # move, so such a pair is missed only once the other particle alone has moved this far)
     wall_skin: float = 0.0
     nbr_capacity: int = 0  # max SPH neighbours per particle K; 0 -> estimated at allocation
@@ -440,7 +440,7 @@ class SceneConfig:
 
     @property
     def verlet_wall_skin(self) -> float:
-        return self.wall_skin if self.wall_skin > 0 else 0.5 * self.h
+        return self.wall_skin if self.wall_skin > 0 else 0.4 * self.h
 
     @property
     def wall_cutoff(self) -> float:

@@ -536,11 +536,13 @@ def _across_members(moved2, axis_name):
 # gave the same count.
 # Walls: what then forced most rebuilds was fluid sliding over the static walls, a relative move
 # equal to the fluid's own. The strip builder therefore lists the pairs with a wall particle up to
-# 2h + wall skin (0.5 h by default, twice the skin), and the displacement boxes above hold the moving
+# 2h + wall skin (0.4 h by default, 1.6 skins), and the displacement boxes above hold the moving
 # particles only; a wall pair is covered by |d_a - d_b| <= max|d| near the walls + max|d| of the walls
 # (0: they never move) <= wall skin, with max|d| near the walls over the coarse cells that hold or
-# touch a wall particle. On the 20k dam break (T = 1.5 -> 2.0): 55 rebuilds instead of 108; with
-# the walls ignored altogether, 42.
+# touch a wall particle. On the 20k dam break over 1000 steps from T = 1.5, rebuilds at a wall skin
+# of 0.25 / 0.4 / 0.5 / 0.7 h: 107 / 68 / 55 / 42 (42 also with the walls ignored altogether), but
+# 0.5 h lifts the corner rows' count at T = 0 to 42 and K (1.1 x that + 2) from 48 to 56, and the
+# right-hand side costs in proportion to K. Over T = 1 -> 2: 179 rebuilds instead of 281.
 STALE_CELL = 1.5  # coarse cells of side >= STALE_CELL x cutoff (and >= the wall cutoff)
 
 

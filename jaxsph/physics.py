@@ -85,25 +85,36 @@ def neighbour_mass(cfg, masses, idx):
     return m
 
 
-def map_rows(fn, row_args, idx, block=None):
+def map_rows(fn, row_args, idx, block=None, rows=None, width=None):
     """Apply ``fn(row_args, idx_rows) -> tuple of [R]`` over row blocks with lax.map.
 
-    row_args: tuple of per-row arrays [R, ...]; idx: [R, K]. Full blocks go through lax.map,
-    the remainder rows through one direct call; outputs are concatenated back to [R].
+    row_args: tuple of per-row arrays [R, ...]; idx: the neighbour list [N, K]; rows: the (start,
+    stop) of idx's rows that ``row_args`` belong to (default all N); width: read only the first
+    ``width`` columns of idx (default K). Full blocks go through lax.map, the remainder rows
+    through one direct call; outputs are concatenated back to [R].
+
+    Why the whole list and not ``idx[start:stop]``: each block reads its rows of ``idx`` with a
+    dynamic slice that XLA fuses into the block's pair loop. A sliced (and reshaped) list is a new
+    array, i.e. a copy of the list every call: 0.18–0.45 ms of a 20k dam-break step of ~5 ms.
     """
     block = ROW_BLOCK if block is None else block
-    r = idx.shape[0]
+    start, stop = (0, idx.shape[0]) if rows is None else rows
+    width = idx.shape[1] if width is None else width
+    r = stop - start
     nb = r // block
     if nb <= 1:
-        return fn(row_args, idx)
+        return fn(row_args, idx[start:stop, :width])
     cut = nb * block
-    blocked = jax.lax.map(lambda a: fn(a[0], a[1]),
-                          (tuple(x[:cut].reshape((nb, block) + x.shape[1:]) for x in row_args),
-                           idx[:cut].reshape(nb, block, -1)))
+
+    def one_block(i):
+        args = tuple(jax.lax.dynamic_slice_in_dim(x, i * block, block) for x in row_args)
+        return fn(args, jax.lax.dynamic_slice(idx, (start + i * block, 0), (block, width)))
+
+    blocked = jax.lax.map(one_block, jnp.arange(nb, dtype=jnp.int32))
     blocked = tuple(o.reshape((cut,) + o.shape[2:]) for o in blocked)
     if cut == r:
         return blocked
-    tail = fn(tuple(x[cut:] for x in row_args), idx[cut:])
+    tail = fn(tuple(x[cut:] for x in row_args), idx[start + cut:stop, :width])
     return tuple(jnp.concatenate([a, b]) for a, b in zip(blocked, tail))
 
 
@@ -235,7 +246,7 @@ def make_sph_rhs(cfg, with_theta: bool = False):
         rows = (position[:nf], velocity[:nf], density[:nf], p_rho2[:nf])
         if porosity is not None:
             rows = rows + (porosity[:nf],)
-        out = map_rows(fluid_rows, rows, idx[:nf], FLUID_ROW_BLOCK)
+        out = map_rows(fluid_rows, rows, idx, FLUID_ROW_BLOCK, rows=(0, nf))
         acc_f = jnp.stack(out[:dim], axis=1)
         drho_f = out[dim]
         theta = jnp.stack(out[dim + 1:], axis=1) if with_theta else None
@@ -257,8 +268,8 @@ def make_sph_rhs(cfg, with_theta: bool = False):
             return (rho_a * rate,)
 
         # wall rows list only their non-wall neighbours, in the first slots (neighbors.wall_capacity)
-        (drho_w,) = map_rows(wall_rows, (position[nf:nw_end], density[nf:nw_end]),
-                             idx[nf:nw_end, :neighbors.wall_capacity(idx.shape[1])], FLUID_ROW_BLOCK)
+        (drho_w,) = map_rows(wall_rows, (position[nf:nw_end], density[nf:nw_end]), idx, FLUID_ROW_BLOCK,
+                             rows=(nf, nw_end), width=neighbors.wall_capacity(idx.shape[1]))
         acc_w = jnp.zeros((nw_end - nf, dim), acc_f.dtype)
         return jnp.concatenate([acc_f, acc_w]), jnp.concatenate([drho_f, drho_w]), theta
 
@@ -366,7 +377,7 @@ def make_solid_rhs(cfg):
 
         correct = sm.gradient_correction or sm.corrected_momentum
         if correct:
-            minv = jnp.stack(map_rows(inverse_metric_rows, (position[s0:s1],), idx[s0:s1]), axis=1)
+            minv = jnp.stack(map_rows(inverse_metric_rows, (position[s0:s1],), idx, rows=(s0, s1)), axis=1)
         else:
             minv = jnp.zeros((s1 - s0, 3), rho_s.dtype)
         if sm.corrected_momentum:
@@ -385,7 +396,7 @@ def make_solid_rhs(cfg):
             return corrected(*grad_v, minv_a) if sm.gradient_correction else grad_v
 
         if recon:
-            grad_v = jnp.stack(map_rows(gradient_rows, (position[s0:s1], velocity[s0:s1], minv), idx[s0:s1]), axis=1)
+            grad_v = jnp.stack(map_rows(gradient_rows, (position[s0:s1], velocity[s0:s1], minv), idx, rows=(s0, s1)), axis=1)
             grad_pad = tuple(fluid.pad(full(grad_v[:, k])) for k in range(4))
         else:
             grad_v = jnp.zeros((s1 - s0, 4), rho_s.dtype)
@@ -456,7 +467,7 @@ def make_solid_rhs(cfg):
             return ax, ay, drho, lxx, lxy, lyx, lyy, heat
 
         rows = (position[s0:s1], velocity[s0:s1], rho_s, prho, t_rho, jnp.stack(r_as, axis=1), minv, grad_v)
-        ax, ay, drho, lxx, lxy, lyx, lyy, heat = map_rows(solid_rows, rows, idx[s0:s1])
+        ax, ay, drho, lxx, lxy, lyx, lyy, heat = map_rows(solid_rows, rows, idx, rows=(s0, s1))
         acc = jnp.stack([ax, ay], axis=1)
         if cfg.physics.gravity:
             acc = acc + params.gravity
@@ -537,8 +548,8 @@ def make_interface_rhs(cfg):
         def rows_of(a, b):
             return (position[a:b], velocity[a:b], density[a:b], prho[a:b], tau[a:b])
 
-        fx, fy, drho_f = map_rows(pair_rows(SOLID_PHASES, True), rows_of(0, nf), idx[:nf])
-        sx, sy, heat_s = map_rows(pair_rows(("fluid",), False), rows_of(s0, s1), idx[s0:s1])
+        fx, fy, drho_f = map_rows(pair_rows(SOLID_PHASES, True), rows_of(0, nf), idx, rows=(0, nf))
+        sx, sy, heat_s = map_rows(pair_rows(("fluid",), False), rows_of(s0, s1), idx, rows=(s0, s1))
         return jnp.stack([fx, fy], axis=1), drho_f, jnp.stack([sx, sy], axis=1), heat_s
 
     return rhs
@@ -588,7 +599,7 @@ def make_rigid_fluid_rhs(cfg):
             return tuple(acc) + (drho,)
 
         rows = (position[r0:r1], velocity[r0:r1], density[r0:r1], p_rho2[r0:r1])
-        out = map_rows(rigid_rows, rows, idx[r0:r1])
+        out = map_rows(rigid_rows, rows, idx, rows=(r0, r1))
         return jnp.stack(out[:dim], axis=1), out[dim]
 
     return rhs

@@ -283,12 +283,12 @@ def test_jax_md_builder_gives_the_same_pairs(jittered):
 def test_wall_rows_list_their_non_wall_neighbours(dam_break_small):
     """Dynamic-wall rows hold only their non-wall neighbours (wall–wall pairs add exactly nothing
     to a wall's density rate), in the first wall_capacity(K) slots; every other row holds all its
-    pairs (brute force; pairs with a wall particle out to the wall cutoff 2h + 0.5 h with the strip
+    pairs (brute force; pairs with a wall particle out to the wall cutoff 2h + 0.4 h with the strip
     builder), at allocation and after a jit rebuild, for both builders."""
     cfg, _, state = dam_break_small
     n, (a, b) = cfg.n_sph, cfg.wall_range
     pos = np.asarray(state.position)
-    assert cfg.wall_cutoff == pytest.approx(2.5 * cfg.h, rel=1e-12) and cfg.cutoff == pytest.approx(2.25 * cfg.h)
+    assert cfg.wall_cutoff == pytest.approx(2.4 * cfg.h, rel=1e-12) and cfg.cutoff == pytest.approx(2.25 * cfg.h)
 
     rng = np.random.default_rng(4)
     moved = pos.copy()
@@ -335,9 +335,9 @@ def test_wall_row_overflow_is_flagged_and_recovered(dam_break_small):
 def test_wall_skin_keeps_the_list_while_fluid_slides_over_walls(dam_break_small):
     """Walls never move, so a pair with a wall particle, listed out to 2h + wall skin, is missed
     only once the other particle alone has moved by the wall skin (neighbors._sph_list_stale).
-    All fluid sliding by 0.9 wall skin (1.8 skin: the classic and the old relative test would
+    All fluid sliding by 0.9 wall skin (1.44 skin: the classic and the old relative test would
     rebuild) keeps the list, and it still holds every pair within 2h (brute force); by 1.05 wall
-    skin it rebuilds. Random smooth displacement fields of the fluid (translation up to 1.2 wall
+    skin it rebuilds. Random smooth displacement fields of the fluid (translation up to 0.9 wall
     skin plus a wave): a kept list always holds every pair within 2h, and some are kept although
     fluid next to the walls moved more than the skin."""
     cfg, _, state = dam_break_small
@@ -346,7 +346,7 @@ def test_wall_skin_keeps_the_list_while_fluid_slides_over_walls(dam_break_small)
     nbrs = neighbors.allocate_sph(cfg, jnp.asarray(pos), capacity=40)
     update = _jit_update(cfg)
     skin, wall_skin = cfg.verlet_skin, cfg.verlet_wall_skin
-    assert wall_skin == pytest.approx(2 * skin)
+    assert wall_skin == pytest.approx(1.6 * skin)
 
     def moved_by(shift):
         p = pos.copy()
@@ -364,7 +364,7 @@ def test_wall_skin_keeps_the_list_while_fluid_slides_over_walls(dam_break_small)
     rng = np.random.default_rng(21)
     kept_far = 0
     for _ in range(10):
-        shift = rng.uniform(-1.2, 1.2, 2) * wall_skin
+        shift = rng.uniform(-0.9, 0.9, 2) * wall_skin
         k = rng.uniform(2, 8, 2) * rng.choice([-1, 1], 2)
         wave = rng.uniform(0, 0.5) * skin * np.sin(pos[:nf] @ k)[:, None] * rng.normal(size=2) / np.sqrt(2)
         new = pos.copy()
