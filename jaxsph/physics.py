@@ -108,7 +108,7 @@ def map_rows(fn, row_args, idx, block=None, rows=None, width=None):
 
     def one_block(i):
         args = tuple(jax.lax.dynamic_slice_in_dim(x, i * block, block) for x in row_args)
-        return fn(args, jax.lax.dynamic_slice(idx, (start + i * block, 0), (block, width)))
+        return fn(args, jax.lax.dynamic_slice_in_dim(idx, start + i * block, block)[:, :width])
 
     blocked = jax.lax.map(one_block, jnp.arange(nb, dtype=jnp.int32))
     blocked = tuple(o.reshape((cut,) + o.shape[2:]) for o in blocked)
