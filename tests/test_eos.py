@@ -139,6 +139,19 @@ def test_tait_hand_values():
     assert float(eos.tait_pressure(jnp.asarray(990.0), 0.0, prm)) == pytest.approx(b * (0.99 ** 7 - 1), rel=1e-13)
 
 
+def test_tait_float32_near_rest_density():
+    """In float32 near ρ0, where P is small: at ρ = ρ0 (1 ± 1e-4 ... 1e-2) the pressure is within
+    3e-6 relative of the float64 formula B((ρ/ρ0)^γ - 1) (evaluated here with numpy's float64
+    power). Written as B expm1(γ log1p((ρ - ρ0)/ρ0)) it is off by 2.3e-7; (ρ/ρ0)^γ - 1 in float32
+    rounds ρ/ρ0 and cancels, and was off by up to 8.6e-4."""
+    prm = P.eos_params("tait", rho0=1000.0, c0=20.0, gamma=7.0, dtype="float32")
+    eps = np.array([1e-4, 3e-4, 1e-3, 3e-3, 1e-2, -1e-4, -1e-3, -1e-2])
+    rho32 = np.float32(1000.0) * (np.float32(1.0) + eps.astype(np.float32))
+    got = np.asarray(eos.tait_pressure(jnp.asarray(rho32), 0.0, prm), np.float64)
+    ref = (1000.0 * 400.0 / 7.0) * ((rho32.astype(np.float64) / 1000.0) ** 7 - 1.0)
+    np.testing.assert_allclose(got, ref, rtol=3e-6)
+
+
 def test_linear_hand_values():
     """Linear low-Mach EOS: P = c0² (ρ - ρ0); c0 = 20: ρ = 1010 -> 4000 Pa, ρ = 995 -> -2000 Pa."""
     prm = P.eos_params("linear", rho0=1000.0, c0=20.0, dtype="float64")
