@@ -331,7 +331,30 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+HOST_DEVICES_FLAG = "--xla_force_host_platform_device_count"
+
+
+def use_cpu_cores(environ=None) -> int:
+    """Before JAX starts: one XLA host device per usable CPU core (``XLA_FLAGS``), so that the pair
+    loops split their rows over the cores (physics.map_rows; XLA:CPU runs each loop on one
+    thread). ``JAXSPH_CPU_DEVICES`` overrides the count (1: off); a device count already in
+    ``XLA_FLAGS`` is left alone. Has no effect once JAX's backends have started. Returns the
+    count asked for (0 if left alone)."""
+    env = os.environ if environ is None else environ
+    flags = env.get("XLA_FLAGS", "")
+    if HOST_DEVICES_FLAG in flags:
+        return 0
+    try:
+        n = int(env.get("JAXSPH_CPU_DEVICES", "0")) or len(os.sched_getaffinity(0))
+    except (AttributeError, ValueError):
+        n = os.cpu_count() or 1
+    if n > 1:
+        env["XLA_FLAGS"] = f"{flags} {HOST_DEVICES_FLAG}={n}".strip()
+    return n
+
+
 def main(argv=None) -> int:
+    use_cpu_cores()
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

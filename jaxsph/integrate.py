@@ -31,7 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import boundaries, dem, diagnostics, neighbors, rigid, solid
-from .physics import make_rhs
+from .physics import make_rhs, row_mesh
 from .state import ERR_ESCAPED, ERR_NAN, State
 
 # ---- stability bounds -----------------------------------------------------------
@@ -172,11 +172,25 @@ def jit_tuned(**jit_kwargs):
             if f is None:
                 opts = CPU_COMPILER_OPTIONS if not nested and jax.default_backend() == "cpu" else None
                 f = jitted[key] = jax.jit(fun, compiler_options=opts, **jit_kwargs)
+            if not nested:
+                args, kwargs = _replicated((args, kwargs))
             return f(*args, **kwargs)
 
         return call
 
     return wrap
+
+
+def _replicated(tree):
+    """With several CPU devices (physics.row_mesh) every array of ``tree`` replicated over them, as
+    the compiled programs return their results: a chunk that starts from the previous chunk's
+    output then has the same input placement as the first and is not compiled again (a second
+    compile of the 20k dam break's rollout cost ~2.5 s inside the timed chunk). No-op otherwise."""
+    mesh = row_mesh()
+    if mesh is None:
+        return tree
+    rep = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec())
+    return jax.tree.map(lambda x: jax.device_put(x, rep) if isinstance(x, (jax.Array, np.ndarray)) else x, tree)
 
 
 # ---- one step --------------------------------------------------------------------

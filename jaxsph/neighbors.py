@@ -32,7 +32,6 @@ from typing import NamedTuple, Optional
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax_md import partition
 
 from .kernels import SUPPORT
 
@@ -55,6 +54,10 @@ def _cell_search(box: tuple, radius: float, skin: float) -> _CellSearch:
     cells_per_side = np.floor(box_np / cutoff).astype(int)
     if np.any(cells_per_side < 3):
         raise ValueError(f"box = {box}: must be >= 3 x the search cutoff {cutoff} per side")
+    # imported here, not at the top: importing jax_md starts JAX's backends, and the CLI sets the
+    # number of CPU devices (XLA_FLAGS) after ``import jaxsph`` but before JAX starts
+    from jax_md import partition
+
     fns = partition.cell_list(box_np, cutoff)
     return _CellSearch(fns, tuple(int(c) for c in cells_per_side),
                        tuple(float(c) for c in box_np / cells_per_side), cutoff, skin)

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from typing import NamedTuple, Optional
 
@@ -91,7 +92,8 @@ def map_rows(fn, row_args, idx, block=None, rows=None, width=None):
     row_args: tuple of per-row arrays [R, ...]; idx: the neighbour list [N, K]; rows: the (start,
     stop) of idx's rows that ``row_args`` belong to (default all N); width: read only the first
     ``width`` columns of idx (default K). Full blocks go through lax.map, the remainder rows
-    through one direct call; outputs are concatenated back to [R].
+    through one direct call; outputs are concatenated back to [R]. With several CPU devices the
+    rows are split over them (:func:`row_mesh`).
 
     Why the whole list and not ``idx[start:stop]``: each block reads its rows of ``idx`` with a
     dynamic slice that XLA fuses into the block's pair loop. A sliced (and reshaped) list is a new
@@ -100,6 +102,18 @@ def map_rows(fn, row_args, idx, block=None, rows=None, width=None):
     block = ROW_BLOCK if block is None else block
     start, stop = (0, idx.shape[0]) if rows is None else rows
     width = idx.shape[1] if width is None else width
+    r = stop - start
+    mesh = row_mesh()
+    # split over the CPU devices when each gets at least two blocks and the last part's overrun
+    # stays inside the list (its extra rows are computed and dropped)
+    if (_SPLIT["on"] and mesh is not None and r >= 2 * block * mesh.size
+            and start + -(-r // mesh.size) * mesh.size <= idx.shape[0]):
+        return _map_rows_sharded(mesh, fn, row_args, idx, block, start, stop, width)
+    return _map_rows_local(fn, row_args, idx, block, start, stop, width)
+
+
+def _map_rows_local(fn, row_args, idx, block, start, stop, width):
+    """:func:`map_rows` on this thread."""
     r = stop - start
     nb = r // block
     if nb <= 1:
@@ -116,6 +130,80 @@ def map_rows(fn, row_args, idx, block=None, rows=None, width=None):
         return blocked
     tail = fn(tuple(x[cut:] for x in row_args), idx[start + cut:stop, :width])
     return tuple(jnp.concatenate([a, b]) for a, b in zip(blocked, tail))
+
+
+_MESH = {}
+
+
+def row_mesh():
+    """The 1-D mesh ("rows") over this process's CPU devices when there are several, else None.
+
+    XLA:CPU runs the pair loops on one thread: with the legacy loop emitters (the fast ones here,
+    integrate.CPU_COMPILER_OPTIONS) a fusion is not split across cores, and independent loops are
+    not run concurrently either. Several host devices (``XLA_FLAGS=
+    --xla_force_host_platform_device_count=2``, which the ``jaxsph`` CLI sets to the core count)
+    each run on their own thread, so :func:`map_rows` splits the rows over them with shard_map.
+    """
+    if "mesh" not in _MESH:
+        devs = jax.devices()
+        cpu = len(devs) > 1 and all(d.platform == "cpu" for d in devs)
+        _MESH["mesh"] = jax.sharding.Mesh(np.array(devs), ("rows",)) if cpu else None
+    return _MESH["mesh"]
+
+
+_SPLIT = {"on": False}
+
+
+class split_rows:
+    """Context (trace time) in which :func:`map_rows` splits its rows over the CPU devices; entered
+    by :func:`make_rhs`'s primal only (see there)."""
+
+    def __enter__(self):
+        self.before = _SPLIT["on"]
+        _SPLIT["on"] = True
+
+    def __exit__(self, *exc):
+        _SPLIT["on"] = self.before
+
+
+def _map_rows_sharded(mesh, fn, row_args, idx, block, start, stop, width):
+    """:func:`map_rows` with the rows split into ``mesh.size`` equal contiguous parts, one per CPU
+    device (shard_map). Everything goes in replicated (P(), ``fn``'s closed-over columns included)
+    and each device slices its own rows: with a sharded input XLA's partitioner propagated the row
+    sharding into the rest of the step and surrounded it with collectives (7.4 ms a step against
+    4.8 ms on one device, 20k dam break). The row results come back in one collective over one
+    [n_out, rows] array: each device's part in its place in zeros, summed (x + 0 = x exactly)."""
+    from jax.sharding import PartitionSpec as P
+
+    n_dev = mesh.size
+    r = stop - start
+    per = -(-r // n_dev)  # the last part may run past ``stop`` (rows of the next phase): dropped
+    pad = per * n_dev - r
+    if pad:
+        row_args = tuple(jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]) for x in row_args)
+    nb, cut = per // block, (per // block) * block
+
+    def local(args, idx_all):
+        dev = jax.lax.axis_index("rows")
+        base = start + dev * per
+        args = tuple(jax.lax.dynamic_slice_in_dim(x, dev * per, per) for x in args)
+
+        def one_block(i):
+            a = tuple(jax.lax.dynamic_slice_in_dim(x, i * block, block) for x in args)
+            return fn(a, jax.lax.dynamic_slice_in_dim(idx_all, base + i * block, block)[:, :width])
+
+        out = jax.lax.map(one_block, jnp.arange(nb, dtype=jnp.int32))
+        out = tuple(o.reshape((cut,) + o.shape[2:]) for o in out)
+        if cut != per:
+            tail = fn(tuple(x[cut:] for x in args),
+                      jax.lax.dynamic_slice_in_dim(idx_all, base + cut, per - cut)[:, :width])
+            out = tuple(jnp.concatenate([a, b]) for a, b in zip(out, tail))
+        mine = jnp.stack(out)
+        full = jnp.zeros((mine.shape[0], per * n_dev) + mine.shape[2:], mine.dtype)
+        return jax.lax.psum(jax.lax.dynamic_update_slice_in_dim(full, mine, dev * per, axis=1), "rows")
+
+    out = jax.shard_map(local, mesh=mesh, in_specs=(P(), P()), out_specs=P(), check_vma=False)(row_args, idx)
+    return tuple(o[:r] for o in out)
 
 
 class DemRates(NamedTuple):
@@ -761,4 +849,20 @@ def make_rhs(cfg):
                                          contact.pair_spring, coupling_force, eps_i, u_f), solid_rates,
                      rigid_rates)
 
-    return rhs
+    if row_mesh() is None:
+        return rhs
+
+    # Several CPU devices: the primal splits the pair loops' rows over them (map_rows under
+    # split_rows); derivatives are those of the one-device right-hand side, the same numbers,
+    # because this JAX cannot transpose the scan inside shard_map (jax.grad through a rollout
+    # failed) and a custom JVP keeps reverse mode on the one-device code.
+    @jax.custom_jvp
+    def rhs_split(params, state, nbrs):
+        with split_rows():
+            return rhs(params, state, nbrs)
+
+    @rhs_split.defjvp
+    def rhs_split_jvp(primals, tangents):
+        return jax.jvp(rhs, primals, tangents)
+
+    return rhs_split

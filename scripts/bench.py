@@ -7,6 +7,8 @@
 import sys
 
 from jaxsph.bench import main
+from jaxsph.cli import use_cpu_cores
 
 if __name__ == "__main__":
+    use_cpu_cores()  # one XLA host device per core, as `jaxsph bench` does
     sys.exit(main())

@@ -1,0 +1,64 @@
+"""The pair loops split over several CPU devices (physics.map_rows with shard_map) give the same
+numbers as one device. Reference: the same float64 rollout and gradient on one device, in a
+separate process (the device count is fixed when JAX starts). Each row's sum is the same code
+on the same slots, so the states agree to round-off (asserted to 1e-12 relative) and so do the
+gradients (1e-10)."""
+import json
+import os
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+CHILD = textwrap.dedent("""
+    import json, sys
+    import jax, jax.numpy as jnp
+    jax.config.update("jax_enable_x64", True)
+    from jaxsph import integrate, physics, scenes
+    from jaxsph.bench import _save_time_only
+    cfg, params, state = scenes.build("dam_break", dx=0.03, dtype="float64")
+    state, nbrs = integrate.prepare(cfg, params, state)
+    jaxpr = str(jax.make_jaxpr(jax.jit(physics.make_rhs(cfg)))(params, state, nbrs))
+    out, _, _ = integrate.rollout(cfg, params, state, nbrs, 1, 40, _save_time_only)
+
+    def loss(g):
+        s, _, _ = integrate.rollout(cfg, params._replace(gravity=g), state, nbrs, 1, 20, _save_time_only)
+        return jnp.sum(s.position[: cfg.n_fluid, 1])
+
+    grad = jax.grad(loss)(params.gravity)
+    print(json.dumps({"devices": len(jax.devices()), "sharded": "shard_map" in jaxpr, "n_fluid": cfg.n_fluid,
+                      "position": out.position.tolist(), "density": out.density.tolist(), "grad": grad.tolist()}))
+""")
+
+
+def _run(devices):
+    env = dict(os.environ)
+    flags = [f for f in env.get("XLA_FLAGS", "").split() if not f.startswith("--xla_force_host_platform_device_count")]
+    env["XLA_FLAGS"] = " ".join(flags + [f"--xla_force_host_platform_device_count={devices}"])
+    env["JAX_PLATFORMS"] = "cpu"
+    res = subprocess.run([sys.executable, "-c", CHILD], env=env, capture_output=True, text=True, timeout=600)
+    assert res.returncode == 0, res.stderr[-3000:]
+    return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+@pytest.fixture(scope="module")
+def one_and_two():
+    return _run(1), _run(2)
+
+
+def test_two_cpu_devices_split_the_rows_and_agree_with_one(one_and_two):
+    one, two = one_and_two
+    assert one["devices"] == 1 and not one["sharded"]
+    assert two["devices"] == 2 and two["sharded"]  # the fluid rows (2 000+) went through shard_map
+    for field in ("position", "density"):
+        a, b = np.asarray(one[field]), np.asarray(two[field])
+        np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-12 * np.max(np.abs(a)), err_msg=field)
+
+
+def test_gradient_through_the_split_rows_matches_one_device(one_and_two):
+    one, two = one_and_two
+    g1, g2 = np.asarray(one["grad"]), np.asarray(two["grad"])
+    assert np.all(np.isfinite(g1)) and np.max(np.abs(g1)) > 0
+    np.testing.assert_allclose(g2, g1, rtol=1e-10, atol=1e-10 * np.max(np.abs(g1)))
