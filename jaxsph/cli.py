@@ -353,8 +353,14 @@ def use_cpu_cores(environ=None) -> int:
     return n
 
 
-def main(argv=None) -> int:
+def console_main() -> int:
+    """The ``jaxsph`` command: :func:`use_cpu_cores`, then :func:`main`. (``main`` itself leaves
+    the environment alone, so calling it from Python, e.g. in tests, changes no device count.)"""
     use_cpu_cores()
+    return main()
+
+
+def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
@@ -380,4 +386,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(console_main())

@@ -20,14 +20,15 @@ CHILD = textwrap.dedent("""
     from jaxsph.bench import _save_time_only
     cfg, params, state = scenes.build("dam_break", dx=0.03, dtype="float64")
     state, nbrs = integrate.prepare(cfg, params, state)
-    jaxpr = str(jax.make_jaxpr(jax.jit(physics.make_rhs(cfg)))(params, state, nbrs))
-    out, _, _ = integrate.rollout(cfg, params, state, nbrs, 1, 40, _save_time_only)
+    rhs = physics.make_rhs(cfg)
+    jaxpr = str(jax.make_jaxpr(jax.jit(rhs))(params, state, nbrs))
+    out, _, _ = integrate.rollout(cfg, params, state, nbrs, 1, 20, _save_time_only)
 
-    def loss(g):
-        s, _, _ = integrate.rollout(cfg, params._replace(gravity=g), state, nbrs, 1, 20, _save_time_only)
-        return jnp.sum(s.position[: cfg.n_fluid, 1])
+    def loss(alpha, mu):  # through the split pair loop: its custom JVP
+        fp = params.fluid._replace(alpha=alpha, mu=mu)
+        return jnp.sum(jax.jit(rhs)(params._replace(fluid=fp), out, nbrs).acceleration ** 2)
 
-    grad = jax.grad(loss)(params.gravity)
+    grad = jnp.stack(jax.grad(loss, argnums=(0, 1))(params.fluid.alpha, params.fluid.mu))
     print(json.dumps({"devices": len(jax.devices()), "sharded": "shard_map" in jaxpr, "n_fluid": cfg.n_fluid,
                       "position": out.position.tolist(), "density": out.density.tolist(), "grad": grad.tolist()}))
 """)
@@ -58,7 +59,21 @@ def test_two_cpu_devices_split_the_rows_and_agree_with_one(one_and_two):
 
 
 def test_gradient_through_the_split_rows_matches_one_device(one_and_two):
+    """d/dα and d/dμ of Σ|a|² of the right-hand side at the rollout's end state."""
     one, two = one_and_two
     g1, g2 = np.asarray(one["grad"]), np.asarray(two["grad"])
     assert np.all(np.isfinite(g1)) and np.max(np.abs(g1)) > 0
     np.testing.assert_allclose(g2, g1, rtol=1e-10, atol=1e-10 * np.max(np.abs(g1)))
+
+
+def test_cli_asks_for_one_host_device_per_core():
+    """cli.use_cpu_cores edits only the environment it is given: a device count per usable core
+    (or JAXSPH_CPU_DEVICES), nothing when XLA_FLAGS already names one or the count is 1."""
+    from jaxsph.cli import HOST_DEVICES_FLAG, use_cpu_cores
+
+    env = {"XLA_FLAGS": "--xla_cpu_enable_fast_math=false", "JAXSPH_CPU_DEVICES": "3"}
+    assert use_cpu_cores(env) == 3
+    assert env["XLA_FLAGS"] == f"--xla_cpu_enable_fast_math=false {HOST_DEVICES_FLAG}=3"
+    assert use_cpu_cores(env) == 0 and env["XLA_FLAGS"].count(HOST_DEVICES_FLAG) == 1  # left alone
+    off = {"JAXSPH_CPU_DEVICES": "1"}
+    assert use_cpu_cores(off) == 1 and "XLA_FLAGS" not in off
