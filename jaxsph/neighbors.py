@@ -444,7 +444,12 @@ def _wall_need(cfg, idx_all) -> int:
     """The K a list needs for its wall rows (twice their largest count of non-wall neighbours) from
     a list ``idx_all`` that holds every pair (host side)."""
     _, count = _walls_moving_only_jit(cfg, idx_all)
-    return 0 if count is None or count.shape[0] == 0 else 2 * int(jnp.max(count))
+    return _wall_rows_need(count)
+
+
+def _wall_rows_need(wall_count) -> int:
+    """The K whose wall_capacity(K) = K/2 holds the wall rows' counts ``wall_count`` (or None)."""
+    return 0 if wall_count is None or wall_count.shape[0] == 0 else 2 * int(jnp.max(wall_count))
 
 
 def _wall_overflow(cfg, count, capacity: int):
@@ -465,15 +470,13 @@ def _strips_need(cfg, count) -> int:
     """The K a strip list needs for counts ``count`` [N] (host side): the largest moving row's
     count, and twice the largest wall row's (wall rows read wall_capacity(K) = K/2 slots)."""
     moving, walls = _split_counts(cfg, count)
-    need = int(jnp.max(moving)) if moving.shape[0] else 0
-    return need if walls is None or walls.shape[0] == 0 else max(need, 2 * int(jnp.max(walls)))
+    return max(int(jnp.max(moving)) if moving.shape[0] else 0, _wall_rows_need(walls))
 
 
 def _strips_overflow(cfg, count, capacity: int):
     """[] bool: some moving row has more than K neighbours or some wall row more than wall_capacity(K)."""
     moving, walls = _split_counts(cfg, count)
-    over = jnp.any(moving > capacity)
-    return over if walls is None else over | jnp.any(walls > wall_capacity(capacity))
+    return jnp.any(moving > capacity) | _wall_overflow(cfg, walls, capacity)
 
 
 def _allocate_sph_strips(cfg, position, capacity: int | None = None, headroom: float = 1.1,
@@ -641,8 +644,7 @@ def _sph_list_stale(cfg, position, reference, axis_name=None):
     (true unless 2 max|d| <= skin, or the relative-displacement bounds above hold). Under an
     ensemble's vmap the decision is shared by all members (:func:`_across_members`)."""
     static = _wall_range(cfg)
-    grid = _stale_grid(tuple(float(b) for b in cfg.box), SUPPORT * cfg.h, cfg.verlet_skin,
-                       _wall_skin(cfg) if static is not None else None, static)
+    grid = _stale_grid(tuple(float(b) for b in cfg.box), SUPPORT * cfg.h, cfg.verlet_skin, _wall_skin(cfg), static)
     position, reference = jax.lax.stop_gradient(position), jax.lax.stop_gradient(reference)
     d = position - reference
     d2 = jnp.sum(d * d, axis=1)

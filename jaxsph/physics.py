@@ -109,26 +109,29 @@ def map_rows(fn, row_args, idx, block=None, rows=None, width=None):
     if (_SPLIT["on"] and mesh is not None and r >= 2 * block * mesh.size
             and start + -(-r // mesh.size) * mesh.size <= idx.shape[0]):
         return _map_rows_sharded(mesh, fn, row_args, idx, block, start, stop, width)
-    return _map_rows_local(fn, row_args, idx, block, start, stop, width)
+    return _map_rows_local(fn, row_args, idx, block, start, r, width)
 
 
-def _map_rows_local(fn, row_args, idx, block, start, stop, width):
-    """:func:`map_rows` on this thread."""
-    r = stop - start
+def _map_rows_local(fn, row_args, idx, block, start, r, width):
+    """:func:`map_rows` on this thread, for the ``r`` rows of idx from ``start`` (an int, or a
+    traced index inside a device's part of :func:`_map_rows_sharded`)."""
+    def rows_of_idx(first, count):
+        return jax.lax.dynamic_slice_in_dim(idx, first, count)[:, :width]
+
     nb = r // block
     if nb <= 1:
-        return fn(row_args, idx[start:stop, :width])
+        return fn(row_args, rows_of_idx(start, r))
     cut = nb * block
 
     def one_block(i):
         args = tuple(jax.lax.dynamic_slice_in_dim(x, i * block, block) for x in row_args)
-        return fn(args, jax.lax.dynamic_slice_in_dim(idx, start + i * block, block)[:, :width])
+        return fn(args, rows_of_idx(start + i * block, block))
 
     blocked = jax.lax.map(one_block, jnp.arange(nb, dtype=jnp.int32))
     blocked = tuple(o.reshape((cut,) + o.shape[2:]) for o in blocked)
     if cut == r:
         return blocked
-    tail = fn(tuple(x[cut:] for x in row_args), idx[start + cut:stop, :width])
+    tail = fn(tuple(x[cut:] for x in row_args), rows_of_idx(start + cut, r - cut))
     return tuple(jnp.concatenate([a, b]) for a, b in zip(blocked, tail))
 
 
@@ -181,24 +184,11 @@ def _map_rows_sharded(mesh, fn, row_args, idx, block, start, stop, width):
     pad = per * n_dev - r
     if pad:
         row_args = tuple(jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]) for x in row_args)
-    nb, cut = per // block, (per // block) * block
 
     def local(args, idx_all):
         dev = jax.lax.axis_index("rows")
-        base = start + dev * per
         args = tuple(jax.lax.dynamic_slice_in_dim(x, dev * per, per) for x in args)
-
-        def one_block(i):
-            a = tuple(jax.lax.dynamic_slice_in_dim(x, i * block, block) for x in args)
-            return fn(a, jax.lax.dynamic_slice_in_dim(idx_all, base + i * block, block)[:, :width])
-
-        out = jax.lax.map(one_block, jnp.arange(nb, dtype=jnp.int32))
-        out = tuple(o.reshape((cut,) + o.shape[2:]) for o in out)
-        if cut != per:
-            tail = fn(tuple(x[cut:] for x in args),
-                      jax.lax.dynamic_slice_in_dim(idx_all, base + cut, per - cut)[:, :width])
-            out = tuple(jnp.concatenate([a, b]) for a, b in zip(out, tail))
-        mine = jnp.stack(out)
+        mine = jnp.stack(_map_rows_local(fn, args, idx_all, block, start + dev * per, per, width))
         full = jnp.zeros((mine.shape[0], per * n_dev) + mine.shape[2:], mine.dtype)
         return jax.lax.psum(jax.lax.dynamic_update_slice_in_dim(full, mine, dev * per, axis=1), "rows")
 
