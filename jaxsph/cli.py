@@ -344,10 +344,13 @@ def use_cpu_cores(environ=None) -> int:
     flags = env.get("XLA_FLAGS", "")
     if HOST_DEVICES_FLAG in flags:
         return 0
-    try:
-        n = int(env.get("JAXSPH_CPU_DEVICES", "0")) or len(os.sched_getaffinity(0))
-    except (AttributeError, ValueError):
-        n = os.cpu_count() or 1
+    asked = env.get("JAXSPH_CPU_DEVICES", "").strip()
+    if asked:
+        if not (asked.isdigit() and int(asked) >= 1):  # "0", "-2", "two"
+            raise ValueError(f"JAXSPH_CPU_DEVICES = {asked!r}: must be an integer >= 1")
+        n = int(asked)
+    else:
+        n = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
     if n > 1:
         env["XLA_FLAGS"] = f"{flags} {HOST_DEVICES_FLAG}={n}".strip()
     return n
@@ -356,7 +359,11 @@ def use_cpu_cores(environ=None) -> int:
 def console_main() -> int:
     """The ``jaxsph`` command: :func:`use_cpu_cores`, then :func:`main`. (``main`` itself leaves
     the environment alone, so calling it from Python, e.g. in tests, changes no device count.)"""
-    use_cpu_cores()
+    try:
+        use_cpu_cores()
+    except ValueError as e:
+        print(f"jaxsph: error: {e}", file=sys.stderr)
+        return EXIT_USAGE
     return main()
 
 

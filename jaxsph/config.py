@@ -301,16 +301,16 @@ class SceneConfig:
             raise ValueError(f"kernel: unknown name {self.kernel!r}; valid: {sorted(KERNELS)}")
         _check_choice("dtype", self.dtype, DTYPES)
         _check_choice("sph_search", self.sph_search, SPH_SEARCHES)
+        for name in ("skin", "wall_skin"):  # 0 selects the default
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} = {v!r}: must be finite and >= 0")
         if len(self.box) != self.dim:
             raise ValueError(f"box = {self.box!r}: needs {self.dim} entries (dim = {self.dim})")
         for i, b in enumerate(self.box):
             _check_positive(f"box[{i}]", b)
             if b < 3 * self.cutoff:
                 raise ValueError(f"box[{i}] = {b}: must be >= 3 x the search cutoff 2h + skin = {3 * self.cutoff}")
-        if self.skin < 0:
-            raise ValueError(f"skin = {self.skin}: must be >= 0")
-        if self.wall_skin < 0:
-            raise ValueError(f"wall_skin = {self.wall_skin}: must be >= 0")
         for name in ("n_fluid", "n_wall", "n_points", "n_solid", "n_support", "n_rigid", "n_bodies", "nbr_capacity", "point_capacity"):
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 0):

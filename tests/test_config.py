@@ -36,6 +36,13 @@ def test_scene_config_nonpositive_h_c(value):
     _raises(lambda: SceneConfig(**BASE, h_c=value), f"h_c = {value!r}", "> 0")
 
 
+@pytest.mark.parametrize("field", ["skin", "wall_skin"])
+@pytest.mark.parametrize("value", [-0.01, float("nan"), float("inf")])
+def test_scene_config_bad_skins(field, value):
+    """Verlet skins (0: the default) must be finite and >= 0; the message names field, value, bound."""
+    _raises(lambda: SceneConfig(**{**BASE, field: value}), f"{field} = {value!r}", ">= 0")
+
+
 def test_scene_config_accepts_valid_and_derives_cutoff():
     """A valid config builds; cutoff = 2h + skin with the default skin 0.25 h (config.py)."""
     cfg = SceneConfig(**BASE, h_c=0.05)

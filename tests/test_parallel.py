@@ -77,3 +77,6 @@ def test_cli_asks_for_one_host_device_per_core():
     assert use_cpu_cores(env) == 0 and env["XLA_FLAGS"].count(HOST_DEVICES_FLAG) == 1  # left alone
     off = {"JAXSPH_CPU_DEVICES": "1"}
     assert use_cpu_cores(off) == 1 and "XLA_FLAGS" not in off
+    for bad in ("0", "two", "-2"):
+        with pytest.raises(ValueError, match=f"JAXSPH_CPU_DEVICES = '{bad}': must be an integer >= 1"):
+            use_cpu_cores({"JAXSPH_CPU_DEVICES": bad})
