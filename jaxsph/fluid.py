@@ -9,87 +9,17 @@ Layout: rows ``a`` (a static slice of particles), a Dense neighbour index
 ``idx [R, K]`` padded with N, and every per-particle field gathered into its
 own ``[R, K]`` array from a copy padded with one far-away ghost (so padded
 slots give r ≫ 2h and W = ∇W = 0 without a mask). The ``*_terms`` helpers
-return per-pair terms [R, K]; :func:`pair_sums` sums all of a block's terms over
-b in one reduction (see there why).
+return per-pair terms [R, K], which a pass of the pair layer (``jaxsph/pairs.py``: padding,
+gathers, geometry, one reduction per block) sums over b.
 """
 from __future__ import annotations
 
 from typing import NamedTuple
 
-import jax
 import jax.numpy as jnp
 
-GHOST_DISTANCE = 1.0e6  # [m] position of the padding ghost; any value ≫ the box works
-
-
-def pad(field, value=0.0):
-    """Append one ghost row to a per-particle field [N, ...] -> [N+1, ...]."""
-    ghost = jnp.full((1,) + field.shape[1:], value, field.dtype)
-    return jnp.concatenate([field, ghost], axis=0)
-
-
-def take(column, idx):
-    """``column[idx]`` for a padded per-particle column [N+1] and neighbour ids idx [R, K] in
-    [0, N]: a gather that skips NumPy's negative-index wrap and the bounds clamp (four integer
-    operations per pair and gather, ~6 % of the fluid pair loop); the ids are in range by
-    construction (neighbour lists pad with N, the ghost row)."""
-    dn = jax.lax.GatherDimensionNumbers(offset_dims=(), collapsed_slice_dims=(0,), start_index_map=(0,))
-    return jax.lax.gather(column, idx[..., None], dn, slice_sizes=(1,),
-                          mode=jax.lax.GatherScatterMode.PROMISE_IN_BOUNDS)
-
-
-def pair_sums(terms):
-    """Σ_b of each per-pair term: tuple of [R, K] -> tuple of [R], as ONE variadic reduction.
-
-    Why: XLA:CPU fuses a reduction with the elementwise work that produces it, but with one
-    ``jnp.sum`` per output every [R, K] intermediate shared by two sums (r², F, ρ_b, ...) is
-    materialised and streamed through memory again (~15 arrays per block). One reduce with n
-    outputs fuses the whole pair computation, gathers included, into one loop nest: the dam-break
-    fluid right-hand side ran 0.69× the time of separate sums (20k fluid particles, 2-core CPU).
-    """
-    return _pair_sums(*terms)
-
-
-@jax.custom_jvp
-def _pair_sums(*terms):
-    zeros = tuple(jnp.zeros((), t.dtype) for t in terms)
-    return tuple(jax.lax.reduce(terms, zeros, lambda a, b: tuple(x + y for x, y in zip(a, b)), (1,)))
-
-
-@_pair_sums.defjvp
-def _pair_sums_jvp(primals, tangents):
-    # The sum is linear: its tangent is the sum of the tangents. Written as plain sums because
-    # JAX cannot transpose a variadic reduce (reverse mode through it fails on symbolic zeros).
-    return _pair_sums(*primals), tuple(jnp.sum(t, axis=1) for t in tangents)
-
-
-class PairGeometry(NamedTuple):
-    """Per-pair geometry of rows a with neighbours b, each [R, K]."""
-
-    dx: tuple  # x_a - x_b per dimension
-    r2: jnp.ndarray  # |x_ab|²
-    grad: jnp.ndarray  # F = (1/r) dW/dr  so that ∇_a W_ab = x_ab F
-
-
-def _dot(a, b):
-    """Σ_d a_d b_d of two per-dimension tuples, without a leading 0 + (which changes XLA's fusion choices)."""
-    out = a[0] * b[0]
-    for x, y in zip(a[1:], b[1:]):
-        out = out + x * y
-    return out
-
-
-def pair_geometry(kernel, h, dim, pos_rows, pos_pad_cols, idx) -> PairGeometry:
-    dx = tuple(pos_rows[:, d:d + 1] - take(pos_pad_cols[d], idx) for d in range(dim))
-    r2 = _dot(dx, dx)
-    return PairGeometry(dx, r2, kernel.grad_factor(r2, h, dim))
-
-
-def relative_velocity(vel_rows, vel_pad_cols, idx, dim, wall_rows=False):
-    """v_a - v_b per dimension; rows with v_a = 0 (walls) skip the row term."""
-    if wall_rows:
-        return tuple(-take(vel_pad_cols[d], idx) for d in range(dim))
-    return tuple(vel_rows[:, d:d + 1] - take(vel_pad_cols[d], idx) for d in range(dim))
+# the generic pair machinery lives in the pair layer; re-exported for the term helpers below
+from .pairs import GHOST_DISTANCE, PairGeometry, dot as _dot, pad, pair_geometry, pair_sums, relative_velocity, take  # noqa: F401
 
 
 def continuity_terms(vol_b, geom: PairGeometry, dv):

@@ -137,8 +137,7 @@ def test_still_water_rests_on_an_elastic_slab(slab_at_rest):
     assert v < 0.01 * np.sqrt(G * cfg.extra("depth")), v
     # the slab carries the water: fluid force on the solid = water weight (the walls take the rest)
     nbrs = neighbors.allocate(cfg, s)
-    _, _, acc_solid, _ = jax.jit(make_interface_rhs(cfg))(params, s.position, s.velocity, s.density, s.mass, s.solid.stress,
-                                                 neighbors.sph_part(nbrs).idx)
+    _, _, acc_solid, _ = jax.jit(make_interface_rhs(cfg))(params, s, nbrs)
     force = (np.asarray(s.mass)[s0:s1, None] * np.asarray(acc_solid)).sum(0)
     weight = float(np.asarray(s.mass)[:nf].sum()) * G
     assert abs(force[1] / -weight - 1.0) < 0.03, force / weight

@@ -18,6 +18,15 @@ import pytest
 DATA = Path(__file__).parent / "data" / "golden"
 STEPS = 300
 RTOL = 1e-12
+# Leaves that amplify round-off beyond RTOL in 300 steps, whatever the code: measured on the golden
+# commit's own code by scaling the initial velocities by (1 + 2.2e-16) (one ulp) and comparing the
+# two runs after 300 steps. In the oscillating plate the rates then differ by 1.9e-11 (acceleration),
+# 2.5e-11 (density rate), 5.7e-12 (stress rate) and the stress by 1.1e-12 of their largest values
+# (positions by 6e-16), so any reordering of a float sum moves them that much. These leaves are
+# held to 5x their one-ulp sensitivity; every other leaf keeps RTOL.
+_PLATE_ONE_ULP = {"acceleration": 1.9e-11, "density_rate": 2.5e-11, "solid/stress_rate": 5.7e-12,
+                  "solid/stress": 1.1e-12}
+ROUND_OFF_AMPLIFIED = {("oscillating_plate", leaf): 5 * v for leaf, v in _PLATE_ONE_ULP.items()}
 
 _IMPACT = dict(width=1.44e-3, height=0.72e-3, dtype="float64")
 
@@ -72,7 +81,8 @@ def test_state_after_300_steps_matches_the_golden_state(case):
         assert got[name].shape == want.shape and got[name].dtype == want.dtype, (case, name)
         scale = np.abs(want).max(initial=0.0)
         err = np.abs(got[name] - want).max(initial=0.0)
-        assert err <= RTOL * scale, f"{case} {name}: max |diff| {err:.3g} > {RTOL} x {scale:.3g} (golden from {commit})"
+        rtol = ROUND_OFF_AMPLIFIED.get((case, name), RTOL)
+        assert err <= rtol * scale, f"{case} {name}: max |diff| {err:.3g} > {rtol} x {scale:.3g} (golden from {commit})"
 
 
 if __name__ == "__main__" and "--write" in sys.argv:
