@@ -8,8 +8,9 @@ Public API (re-exports only)::
 from . import (calibrate, coupling, dem, diagnostics, ensemble, eos, io, kernels, neighbors, params, plotting, rigid,
                scenes, solid)
 from .config import CouplingModel, DemModel, FluidModel, Physics, RigidModel, SceneConfig, SolidModel, WallModel
-from .integrate import (SimulationError, check_dt, evaluate_rates, make_step, prepare, rollout, run,
-                        stability_bounds, stable_dt, trace_count)
+from .driver import SimulationError, run
+from .integrate import evaluate_rates, make_step, prepare, rollout, trace_count
+from .stability import check_dt, stability_bounds, stable_dt
 from .params import CouplingParams, DemParams, FluidParams, Params, RigidParams, SolidParams
 from .rigid import RigidState
 from .state import DemState, SolidState, State, make_dem_state, make_solid_state, make_state

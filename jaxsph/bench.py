@@ -113,6 +113,7 @@ def measure(n_fluid: int, steps: int | None = None, dtype: str = "float32", forc
     import jax
 
     from . import diagnostics, integrate, neighbors
+    from .compilation import jit_tuned
     from .physics import make_rhs
     from .scenes import dam_break
 
@@ -141,10 +142,10 @@ def measure(n_fluid: int, steps: int | None = None, dtype: str = "float32", forc
     # After a reallocation the counter restarts at 0.
     rebuilds = int(nbrs.rebuilds) - rebuilds0 if tries2 == 1 else int(nbrs.rebuilds)
 
-    # compiled as the rollout is (integrate.jit_tuned), so the split matches the step
-    rhs = integrate.jit_tuned()(make_rhs(cfg))
+    # compiled as the rollout is (compilation.jit_tuned), so the split matches the step
+    rhs = jit_tuned()(make_rhs(cfg))
     forces_ms = _mean_ms(rhs, (params, state, nbrs), force_calls)
-    rebuild = integrate.jit_tuned()(lambda position, nb: neighbors.update_sph(cfg, position, nb._replace(
+    rebuild = jit_tuned()(lambda position, nb: neighbors.update_sph(cfg, position, nb._replace(
         reference=nb.reference + 1e3)))
     rebuild_ms = _mean_ms(rebuild, (state.position, nbrs), rebuild_calls)
 
@@ -191,22 +192,23 @@ def measure_scene(case: str, steps: int | None = None, dtype: str = "float32", f
     is the jitted right-hand side at the final state."""
     import jax
 
-    from . import diagnostics, integrate, scenes
+    from . import diagnostics, driver, scenes
+    from .compilation import jit_tuned
     from .physics import make_rhs
 
     scene, base = SCENE_CASES[case]
     steps = SCENE_STEPS if steps is None else steps
     cfg, params, state = scenes.build(scene, **{**base, "dtype": dtype, **(overrides or {})})
-    res = integrate.run(cfg, params, state, n_frames=2, steps_per_frame=steps, frames_per_chunk=1,
-                        save_fn=_save_time_only, progress=False)
+    res = driver.run(cfg, params, state, n_frames=2, steps_per_frame=steps, frames_per_chunk=1,
+                     save_fn=_save_time_only, progress=False)
     if res.timed_steps == 0:  # the second chunk recompiled after an overflow: time one more
-        res2 = integrate.run(cfg, params, res.state, n_frames=1, steps_per_frame=steps, frames_per_chunk=1,
-                             save_fn=_save_time_only, progress=False, nbrs=res.nbrs)
+        res2 = driver.run(cfg, params, res.state, n_frames=1, steps_per_frame=steps, frames_per_chunk=1,
+                          save_fn=_save_time_only, progress=False, nbrs=res.nbrs)
         wall_s = res2.wall_s + res2.compile_s
         final = res2
     else:
         wall_s, final = res.wall_s, res
-    rhs = integrate.jit_tuned()(make_rhs(cfg))
+    rhs = jit_tuned()(make_rhs(cfg))
     forces_ms = _mean_ms(rhs, (params, final.state, final.nbrs), force_calls)
     moving = moving_particles(cfg)
     record = {

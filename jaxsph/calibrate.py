@@ -28,7 +28,7 @@ Example::
     res.params, res.values, res.history["loss"]
 
 The time step ``params.dt`` is not recomputed while ``dem.k_n`` or a sound speed changes; choose
-it for the stiffest value the fit may visit (``integrate.check_dt`` on ``res.params`` tells).
+it for the stiffest value the fit may visit (``stability.check_dt`` on ``res.params`` tells).
 """
 from __future__ import annotations
 
@@ -42,6 +42,7 @@ import numpy as np
 
 from . import integrate, neighbors
 from . import params as P
+from .driver import SimulationError
 
 DEFAULT_LEARNING_RATE = 0.05  # Adam step in log space: ≈ 5 % change of a parameter per iteration at most
 DEFAULT_STEPS = 300
@@ -221,7 +222,7 @@ def calibrate(cfg, params, state, *, names, target, observable: Callable, n_fram
     initial rates are re-evaluated inside the loss with the traced params.
 
     A non-finite loss, an error bit in the final state (NaN, particle left the box) or a
-    neighbour-list overflow raises :class:`jaxsph.integrate.SimulationError` naming the iteration
+    neighbour-list overflow raises :class:`jaxsph.driver.SimulationError` naming the iteration
     and the values.
     ``callback(iteration, loss, values)`` is called after every evaluation (host side).
     """
@@ -257,11 +258,11 @@ def calibrate(cfg, params, state, *, names, target, observable: Callable, n_fram
             t_loop = _time.perf_counter()
         vals = values_of(theta)
         if not math.isfinite(loss) or int(error):
-            raise integrate.SimulationError(
+            raise SimulationError(
                 f"calibrate: iteration {it}: loss = {loss}, error bits = {int(error)} at "
                 f"{ {k: v.tolist() for k, v in vals.items()} } (unstable run: reduce dt or the learning rate)")
         if bool(overflow):
-            raise integrate.SimulationError(
+            raise SimulationError(
                 f"calibrate: iteration {it}: a neighbour list overflowed during the rollout at "
                 f"{ {k: v.tolist() for k, v in vals.items()} }; the differentiable rollout cannot reallocate: "
                 f"pass nbrs allocated with more capacity (integrate.prepare(cfg, params, state, capacity=K)) "

@@ -166,7 +166,7 @@ def figure(cfg, frames: dict, series: dict, title: str = ""):
 def cmd_run(args, out=None) -> int:
     import jax
 
-    from . import integrate, plotting, runner
+    from . import driver, plotting, runner
 
     out = out or sys.stdout
     if args.frames_per_chunk < 1:
@@ -207,7 +207,7 @@ def cmd_run(args, out=None) -> int:
     res, path, cfg = run.result, run.path, run.cfg
 
     png = path.with_suffix(".png")
-    fig = figure(cfg, res.frames, integrate.split_frames(cfg, res.frames)[1], title=cfg.name)
+    fig = figure(cfg, res.frames, driver.split_frames(cfg, res.frames)[1], title=cfg.name)
     plotting.savefig(fig, png)
 
     steps = (run.n_frames - run.first_frame) * run.steps_per_frame
@@ -262,7 +262,7 @@ def validation_exit_code(metrics, errors=()) -> int:
 
 def cmd_validate(args, out=None) -> int:
     from . import scenes
-    from .integrate import SimulationError
+    from .driver import SimulationError
 
     out = out or sys.stdout
     names = args.scenes or scenes.names()
@@ -462,7 +462,7 @@ def main(argv=None) -> int:
         print("jaxsph: interrupted", file=sys.stderr)
         return 130
     except Exception as e:  # noqa: BLE001 - SimulationError and friends: one clean line
-        from .integrate import SimulationError
+        from .driver import SimulationError
 
         if isinstance(e, SimulationError):
             print(f"jaxsph {args.command}: simulation failed: {e}", file=sys.stderr)

@@ -16,7 +16,7 @@ capacity over all members (and likewise for the SPH-to-DEM list of coupled scene
 every member's own list at those capacities (``neighbors.allocate_sph(cfg, pos, K,
 cell_capacity=...)``) and stacks them: a list is a pytree of arrays with static capacities, so
 equal capacities make it batchable. If a member overflows during the run, all lists are grown
-to cover the worst member's start and end and the run is redone (as ``integrate.run`` does per
+to cover the worst member's start and end and the run is redone (as ``driver.run`` does per
 chunk). The vmap carries the axis name ``"members"`` and the Verlet update takes the largest
 displacement over all members (``lax.pmax``), so one unbatched decision rebuilds every member's
 list or none: without it ``lax.cond`` under ``vmap`` becomes a select that rebuilds every list at
@@ -43,6 +43,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from . import diagnostics, integrate, neighbors
+from .driver import SimulationError
 
 AXIS = "members"
 MAX_RECOMPUTES = 20
@@ -226,7 +227,7 @@ def run_ensemble(cfg, params, state_batch, nbrs=None, *, n_frames: int, steps_pe
         devices) when there is more than one; ``shard_members=False`` keeps everything on the
         default device. A member count that is not a multiple of the device count is padded
         (``pad=True``) or refused with a ValueError.
-    check: raise ``integrate.SimulationError`` naming the member if a member's state carries an
+    check: raise ``driver.SimulationError`` naming the member if a member's state carries an
         error bit (NaN, particle left the box).
     """
     params_axis = _hashable_axes(params_axis)
@@ -265,8 +266,8 @@ def run_ensemble(cfg, params, state_batch, nbrs=None, *, n_frames: int, steps_pe
             break
         recomputed += 1
         if recomputed > MAX_RECOMPUTES:
-            raise integrate.SimulationError(f"{cfg.name}: ensemble neighbour lists still overflowing after "
-                                            f"{MAX_RECOMPUTES} reallocations (members {np.flatnonzero(over).tolist()})")
+            raise SimulationError(f"{cfg.name}: ensemble neighbour lists still overflowing after "
+                                  f"{MAX_RECOMPUTES} reallocations (members {np.flatnonzero(over).tolist()})")
         starts, ends, lists = unstack(state_batch, n), unstack(_take(out_state, n), n), unstack(_take(out_nbrs, n), n)
         caps = _worst([_capacities(neighbors.reallocate(cfg, nb_i, s0, [s0, s1]))
                        for nb_i, s0, s1 in zip(lists, starts, ends)])
@@ -276,8 +277,8 @@ def run_ensemble(cfg, params, state_batch, nbrs=None, *, n_frames: int, steps_pe
         err = np.asarray(out_state.error)
         if err.any():
             i = int(np.flatnonzero(err)[0])
-            raise integrate.SimulationError(f"ensemble member {i}: "
-                                            + diagnostics.describe_error(cfg, member(out_state, i)))
+            raise SimulationError(f"ensemble member {i}: "
+                                  + diagnostics.describe_error(cfg, member(out_state, i)))
     return EnsembleResult(out_state, out_nbrs, frames, n_dev, padded, recomputed)
 
 

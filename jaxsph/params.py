@@ -168,7 +168,7 @@ def value_text(x) -> str:
 def check_fluid_params(fp, eos_name=None, where="params.fluid") -> None:
     """ValueError naming the fluid parameter, its value and its bound (host side): the EOS's ρ0 and
     c0 > 0 (:func:`jaxsph.eos.check_params`), μ, α, β, δ finite and >= 0. Called by
-    ``integrate.stability_bounds`` (so by every builder's stable_dt / check_dt and by ``run``)."""
+    ``stability.stability_bounds`` (so by every builder's stable_dt / check_dt and by ``run``)."""
     from .eos import EOS, check_params as check_eos
 
     if fp is None:

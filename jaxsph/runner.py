@@ -24,7 +24,7 @@ import numpy as np
 
 
 class SceneRun(NamedTuple):
-    result: object  # integrate.RunResult of the frames this call computed
+    result: object  # driver.RunResult of the frames this call computed
     path: Path
     cfg: object
     params: object
@@ -75,7 +75,7 @@ def run_scene(scene: str, overrides: dict | None = None, out=None, *, overwrite:
     """Build ``scene`` with ``overrides`` and run its plan into ``out`` (default ``SCENE.h5``).
     ``announce(cfg, params, n_frames, steps_per_frame)`` is called before the first step.
     FileExistsError if an output exists and not ``overwrite``; ValueError for bad input."""
-    from . import __version__, integrate, io, params as P, scenes
+    from . import __version__, driver, io, params as P, scenes
 
     mod = scenes.get(scene)
     overrides = dict(overrides or {})
@@ -90,11 +90,11 @@ def run_scene(scene: str, overrides: dict | None = None, out=None, *, overwrite:
     with io.FrameWriter(path, meta=meta, phases=cfg.phases, dim=cfg.dim, params=P.to_numpy(params),
                         overwrite=overwrite) as writer:
         try:
-            res = integrate.run(cfg, params, state, n_frames=n_frames, steps_per_frame=spf,
-                                frames_per_chunk=frames_per_chunk, writer=writer, save_fn=_save_fn(mod, cfg),
-                                progress=progress)
-        except integrate.SimulationError as e:
-            raise integrate.SimulationError(f"{e}\n({_where(writer, path)})") from None
+            res = driver.run(cfg, params, state, n_frames=n_frames, steps_per_frame=spf,
+                             frames_per_chunk=frames_per_chunk, writer=writer, save_fn=_save_fn(mod, cfg),
+                             progress=progress)
+        except driver.SimulationError as e:
+            raise driver.SimulationError(f"{e}\n({_where(writer, path)})") from None
     return SceneRun(res, path, cfg, params, n_frames, spf, 0)
 
 
@@ -103,7 +103,7 @@ def resume(path, *, scene: str | None = None, overrides: dict | None = None, fra
     """Continue the run in ``path`` from its latest checkpoint to the end of its plan. The scene
     and overrides come from the file; ``scene`` / ``overrides``, if given, must agree with them.
     ``path`` is replaced only once the continuation has its first chunk."""
-    from . import integrate, io, params as P, scenes
+    from . import driver, io, params as P, scenes
 
     path = Path(path)
     if not path.is_file():
@@ -125,18 +125,18 @@ def resume(path, *, scene: str | None = None, overrides: dict | None = None, fra
     n_frames, spf = int(meta["n_frames"]), int(meta["steps_per_frame"])
     writer, ck = io.FrameWriter.resume(path, phases=cfg.phases, dim=cfg.dim)
     with writer:
-        state, nbrs = integrate.restore(cfg, template, ck.arrays)
+        state, nbrs = driver.restore(cfg, template, ck.arrays)
         remaining = n_frames - ck.frames
         if announce is not None:
             announce(cfg, params, n_frames, spf, first_frame=ck.frames)
         if remaining <= 0:
             raise ValueError(f"resume: {path} is complete ({ck.frames} of {n_frames} frames)")
         try:
-            res = integrate.run(cfg, params, state, n_frames=remaining, steps_per_frame=spf, nbrs=nbrs,
-                                frames_per_chunk=frames_per_chunk, writer=writer, save_fn=_save_fn(mod, cfg),
-                                progress=progress)
-        except integrate.SimulationError as e:
-            raise integrate.SimulationError(f"{e}\n({_where(writer, path)})") from None
+            res = driver.run(cfg, params, state, n_frames=remaining, steps_per_frame=spf, nbrs=nbrs,
+                             frames_per_chunk=frames_per_chunk, writer=writer, save_fn=_save_fn(mod, cfg),
+                             progress=progress)
+        except driver.SimulationError as e:
+            raise driver.SimulationError(f"{e}\n({_where(writer, path)})") from None
     return SceneRun(res, path, cfg, params, n_frames, spf, ck.frames)
 
 

@@ -58,12 +58,12 @@ def test_bad_frame_options_exit_2(capsys):
 
 
 def test_unstable_run_exits_1_with_the_message(monkeypatch, tmp_path, capsys):
-    from jaxsph import SimulationError, integrate
+    from jaxsph import SimulationError, driver
 
     def unstable(*args, **kwargs):
         raise SimulationError("hydrostatic: non-finite value first at step 7, particle 3 (fluid #3)")
 
-    monkeypatch.setattr(integrate, "run", unstable)
+    monkeypatch.setattr(driver, "run", unstable)
     out = tmp_path / "u.h5"
     assert cli.main(["run", "hydrostatic", "--set", "dx=0.1", "--out", str(out), "--no-progress"]) == 1
     err = capsys.readouterr().err

@@ -17,7 +17,7 @@ import h5py
 import numpy as np
 import pytest
 
-from jaxsph import SimulationError, integrate, io as jio, runner
+from jaxsph import SimulationError, driver, integrate, io as jio, runner
 
 FRAMES, CHUNK = 6, 2
 
@@ -30,7 +30,8 @@ SCENES = {
 
 
 def _interrupt_after(monkeypatch, calls):
-    """integrate.rollout that raises KeyboardInterrupt (as Ctrl-C would) on its call number ``calls + 1``."""
+    """The driver's rollout (integrate.rollout) raising KeyboardInterrupt (as Ctrl-C would) on its call
+    number ``calls + 1``."""
     real = integrate.rollout
     count = {"n": 0}
 
@@ -40,7 +41,7 @@ def _interrupt_after(monkeypatch, calls):
             raise KeyboardInterrupt
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(integrate, "rollout", rollout)
+    monkeypatch.setattr(driver, "rollout", rollout)
 
 
 def _frames(path):
@@ -94,7 +95,7 @@ def test_existing_output_is_refused_and_kept_when_a_rerun_fails(tmp_path, monkey
         runner.run_scene("dam_break", SCENES["dam_break"], out, **kw)
     # with overwrite, a run that fails before its first chunk leaves the old files as they were
     with monkeypatch.context() as m:
-        m.setattr(integrate, "rollout", lambda *a, **k: (_ for _ in ()).throw(SimulationError("boom")))
+        m.setattr(driver, "rollout", lambda *a, **k: (_ for _ in ()).throw(SimulationError("boom")))
         with pytest.raises(SimulationError, match="was not written or changed"):
             runner.run_scene("dam_break", SCENES["dam_break"], out, overwrite=True, **kw)
     assert {p: p.read_bytes() for p in jio.output_paths(out)} == before
@@ -115,7 +116,7 @@ def test_blow_up_keeps_the_frames_before_the_failing_step(tmp_path, monkeypatch)
 
     cfg, params, state = scenes.build("hydrostatic", dx=0.1, dtype="float64")
     params = P.replace(P.replace(params, "dt", 4.0 * float(params.dt)), "fluid.alpha", 0.0)
-    monkeypatch.setattr(integrate, "check_dt", lambda *a, **k: None)
+    monkeypatch.setattr(driver, "check_dt", lambda *a, **k: None)
     out = tmp_path / "blow.h5"
     meta = {"scene": "hydrostatic"}
     spf = 10

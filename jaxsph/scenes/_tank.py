@@ -6,7 +6,7 @@ import math
 import jax.numpy as jnp
 import numpy as np
 
-from .. import integrate, params as P
+from .. import params as P, stability
 from ..config import FluidModel, Physics, SceneConfig, WallModel
 from ..state import make_state
 from . import _checks as C
@@ -63,10 +63,10 @@ def build_tank(*, name, water_width, water_height, tank_width, wall_height, head
                    gravity=jnp.asarray([0.0, -G], dtype), dt=jnp.asarray(1.0, dtype))
     mass = rho0 * dx ** 2
     state = make_state(np.concatenate([fluid_pos, wall_pos]), 0.0, np.concatenate([rho_f, rho_w]), mass, dtype)
-    integrate.check_state(cfg, state)
-    dt = integrate.stable_dt(cfg, prm, state=state) if dt is None else float(dt)
+    stability.check_state(cfg, state)
+    dt = stability.stable_dt(cfg, prm, state=state) if dt is None else float(dt)
     prm = prm._replace(dt=jnp.asarray(dt, dtype))
-    integrate.check_dt(cfg, prm, state=state)
+    stability.check_dt(cfg, prm, state=state)
     return cfg, prm, state
 
 

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import math
 
-from .. import diagnostics, integrate
+from .. import diagnostics, driver
 
 
 def metric(case, name, value, reference, tolerance, *, particles, steps, wall_s, source, rel_error=None,
@@ -37,8 +37,8 @@ _SAVE_CACHE = {}
 
 
 def run_scene(cfg, params, state, n_frames, steps_per_frame, progress=False, writer=None):
-    """integrate.run with a save_fn that also records the fluid kinetic energy per frame.
+    """driver.run with a save_fn that also records the fluid kinetic energy per frame.
     The save_fn is cached per config so repeated runs of one scene reuse the compiled rollout."""
     save = _SAVE_CACHE.setdefault(cfg, save_with_energy(cfg))
-    return integrate.run(cfg, params, state, n_frames=n_frames, steps_per_frame=steps_per_frame,
-                         save_fn=save, progress=progress, writer=writer)
+    return driver.run(cfg, params, state, n_frames=n_frames, steps_per_frame=steps_per_frame,
+                      save_fn=save, progress=progress, writer=writer)

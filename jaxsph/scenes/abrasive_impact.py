@@ -138,12 +138,12 @@ def build(**overrides):
                                                   dtype=dtype))
         disk = make_dem_state(np.asarray(centre), r, o["rho_abrasive"], velocity=v0, dtype=dtype)
         state = make_state(pos, velocity, density, mass, dtype=dtype, dem=disk, solid=make_solid_state(n_sol, dtype))
-    from .. import integrate
+    from .. import stability
 
-    integrate.check_state(cfg, state)
-    dt = integrate.stable_dt(cfg, params, safety=o["safety"], state=state) if o["dt"] is None else o["dt"]
+    stability.check_state(cfg, state)
+    dt = stability.stable_dt(cfg, params, safety=o["safety"], state=state) if o["dt"] is None else o["dt"]
     params = params._replace(dt=jnp.asarray(dt, dtype))
-    integrate.check_dt(cfg, params, state=state)
+    stability.check_dt(cfg, params, state=state)
     return cfg, params, state
 
 
@@ -253,7 +253,7 @@ def crater_estimate(ke, flow_stress, radius):
 
 def validate(size="ci", dtype="float32"):
     """Metrics for `jaxsph validate abrasive_impact`, both abrasive models (CI = the paper's dx)."""
-    from .. import integrate
+    from .. import driver
     from ._validate import metric
 
     out, summary = [], {}
@@ -261,8 +261,8 @@ def validate(size="ci", dtype="float32"):
         case = f"abrasive_impact[{model}]"
         cfg, params, state = build(abrasive=model, dtype=dtype, dx=0.06e-3 if size == "ci" else 0.03e-3)
         n_frames, spf = run_plan(cfg, params)
-        res = integrate.run(cfg, params, state, n_frames=n_frames, steps_per_frame=spf, save_fn=make_save(cfg),
-                            progress=False)
+        res = driver.run(cfg, params, state, n_frames=n_frames, steps_per_frame=spf, save_fn=make_save(cfg),
+                         progress=False)
         m = summary[model] = impact_metrics(cfg, params, state, res.frames)
         common = dict(particles=cfg.n_sph, steps=n_frames * spf, wall_s=res.wall_s + res.compile_s)
         est = crater_estimate(m["lost_end"], m["flow_stress"], cfg.extra("radius"))

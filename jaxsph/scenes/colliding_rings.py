@@ -98,7 +98,7 @@ def outcome(cfg, frames, link=1.5):
 def validate(size="ci", dtype="float32"):
     """Metrics for `jaxsph validate colliding_rings`: the rings with and without artificial stress
     (CI: dx = 1 mm, 10 particles across the ring; "full": 0.5 mm)."""
-    from .. import integrate
+    from .. import driver
     from ._validate import metric
 
     out = []
@@ -106,11 +106,11 @@ def validate(size="ci", dtype="float32"):
         cfg, params, state = build(dx=1.0e-3 if size == "ci" else 0.5e-3, dtype=dtype, artificial_stress=with_as)
         n_frames, spf = run_plan(cfg, params)
         try:
-            res = integrate.run(cfg, params, state, n_frames=n_frames, steps_per_frame=spf,
-                                save_fn=make_save(cfg), progress=False)
+            res = driver.run(cfg, params, state, n_frames=n_frames, steps_per_frame=spf,
+                             save_fn=make_save(cfg), progress=False)
             o = outcome(cfg, res.frames)
             wall = res.wall_s + res.compile_s
-        except integrate.SimulationError as e:  # blown apart: counts as fragmented
+        except driver.SimulationError as e:  # blown apart: counts as fragmented
             o, wall = dict(pieces=cfg.n_sph, rebound=float("nan"), momentum=float("nan"), error=str(e)), 0.0
         common = dict(particles=cfg.n_sph, steps=n_frames * spf, wall_s=wall)
         tag = "with_artificial_stress" if with_as else "without_artificial_stress"

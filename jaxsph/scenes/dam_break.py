@@ -175,12 +175,12 @@ def validate(size="ci"):
     stability run through the far-wall impact and the plunging wave to T = 8."""
     from ._validate import metric
 
-    from .. import integrate
+    from .. import driver
 
     cfg, params, state = build(dx=0.02 if size == "ci" else 0.01)
     n_frames, spf = run_plan(cfg, params)
-    res = integrate.run(cfg, params, state, n_frames=n_frames, steps_per_frame=spf, save_fn=make_save(cfg),
-                        progress=False)  # raises SimulationError on NaN or escape
+    res = driver.run(cfg, params, state, n_frames=n_frames, steps_per_frame=spf, save_fn=make_save(cfg),
+                     progress=False)  # raises SimulationError on NaN or escape
     # Front as the c = 0.5 colour-function interface along the bed (front_colour); the furthest
     # particle centre (front), which established codes report, is given beside it.
     mm, ko = front_errors(*front_colour(cfg, params, res.frames))

@@ -148,12 +148,12 @@ def validate(size="ci", dtype="float32"):
 def validate_run(cfg, params, state, periods=None):
     """The metrics of :func:`validate` for a built plate, run over ``periods`` theory periods
     (default: DEFAULTS "periods")."""
-    from .. import integrate
+    from .. import driver
     from ._validate import metric
 
     n_frames, spf = run_plan(cfg, params, periods=periods)
-    res = integrate.run(cfg, params, state, n_frames=n_frames, steps_per_frame=spf, save_fn=make_save(cfg),
-                        progress=False)
+    res = driver.run(cfg, params, state, n_frames=n_frames, steps_per_frame=spf, save_fn=make_save(cfg),
+                     progress=False)
     y_rest = float(state.position[cfg.phases["solid"][0] + cfg.extra("tip"), 1])
     period, peaks = oscillation(res.frames["time"], res.frames["tip_y"], y_rest)
     t_ref = cfg.extra("period")

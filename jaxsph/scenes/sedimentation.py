@@ -41,7 +41,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import coupling, integrate, params as P
+from .. import coupling, driver, params as P, stability
 from ..config import CouplingModel, DemModel, FluidModel, Physics, SceneConfig, WallModel
 from ..kernels import get_kernel
 from ..state import make_dem_state, make_state
@@ -148,10 +148,10 @@ def build(**overrides):
     elif physical:
         dt = 2.5e-7  # Table 3
     else:
-        dt = integrate.stable_dt(cfg, prm, state=state)
+        dt = stability.stable_dt(cfg, prm, state=state)
     prm = prm._replace(dt=jnp.asarray(dt, dtype))
-    integrate.check_state(cfg, state)
-    integrate.check_dt(cfg, prm, state=state)
+    stability.check_state(cfg, state)
+    stability.check_dt(cfg, prm, state=state)
     return cfg, prm, state
 
 
@@ -389,8 +389,8 @@ def validate(size="ci", dtype="float32"):
     def run(**overrides):
         cfg, params, state = build(dx=dx, dtype=dtype, **overrides)
         n_frames, spf = run_plan(cfg, params)
-        res = integrate.run(cfg, params, state, n_frames=n_frames, steps_per_frame=spf, save_fn=save_disk,
-                            progress=False)
+        res = driver.run(cfg, params, state, n_frames=n_frames, steps_per_frame=spf, save_fn=save_disk,
+                         progress=False)
         common = dict(particles=cfg.n_fluid, steps=n_frames * spf, wall_s=res.wall_s + res.compile_s)
         return cfg, params, fall_metrics(cfg, params, res.frames), common
 

@@ -1,0 +1,171 @@
+"""The host driver: a run in chunks of compiled rollouts (docs/design.md §5).
+
+:func:`run` calls :func:`jaxsph.integrate.rollout` once per chunk and, between chunks, on the
+host: checks the neighbour-list overflow flag (and recomputes the chunk with more capacity),
+decodes the error bits into a :class:`SimulationError`, writes the chunk's frames and checkpoint,
+and advances the progress bar. It never syncs per step. :func:`checkpoint_arrays` and
+:func:`restore` are the checkpoint a run continues from exactly.
+"""
+from __future__ import annotations
+
+import time as _time
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import dem, diagnostics, neighbors
+from .integrate import align_springs, default_save, prepare, rollout
+from .stability import check_dt, check_state
+from .state import State, from_arrays, to_arrays
+
+
+class SimulationError(RuntimeError):
+    """A run went unstable or left its domain; the message names step, particle and field."""
+
+
+class RunResult(NamedTuple):
+    state: State
+    nbrs: object
+    frames: dict  # numpy arrays stacked over all frames
+    wall_s: float  # wall time of the chunks that ran on an already compiled rollout
+    compile_s: float  # wall time of the chunks that compiled (the first, and the first after a reallocation)
+    recomputed_chunks: int  # chunks redone after a neighbour-list overflow
+    timed_steps: int  # steps inside wall_s (throughput = particles × timed_steps / wall_s)
+
+
+MAX_RECOMPUTES = 20  # per run: each one recompiles, so more means the scene is ill-posed
+
+
+def split_frames(cfg, frames: dict) -> tuple:
+    """(fields, series): entries over all N SPH particles ([F, N, ...]) and every other per-frame
+    entry except "time" (scalars, small vectors) — what a FrameWriter takes as frames / series."""
+    fields = {k: v for k, v in frames.items()
+              if np.ndim(v) >= 2 and np.shape(v)[1] == cfg.n_sph and not k.startswith("dem_")}
+    series = {k: v for k, v in frames.items() if k != "time" and k not in fields}
+    return fields, series
+
+
+def checkpoint_arrays(cfg, state, nbrs) -> dict:
+    """Everything a run needs to continue exactly from ``state`` (host numpy): every leaf of the
+    state (:func:`jaxsph.state.to_arrays`: the rates the leapfrog carries, stresses, spring
+    histories) and, with DEM pair contacts, the DEM–DEM list the spring slots are aligned with
+    (``nbrs/dem_idx``). The other neighbour lists are rebuilt on restore."""
+    arrays = to_arrays(state)
+    if cfg.dem_pair_contacts:
+        arrays["nbrs/dem_idx"] = np.asarray(nbrs.dem.idx)
+    return arrays
+
+
+def restore(cfg, template, arrays: dict):
+    """``(state, nbrs)`` to continue a run from :func:`checkpoint_arrays`' ``arrays``: the state of
+    ``template``'s structure (a freshly built scene's state) with the stored leaves, and neighbour
+    lists built at its positions (DEM spring slots realigned onto the new DEM–DEM list). No rates
+    are re-evaluated: the stored ones are those the next step needs (host side)."""
+    arrays = dict(arrays)
+    dem_idx = arrays.pop("nbrs/dem_idx", None)
+    state = from_arrays(template, arrays)
+    nbrs = neighbors.allocate(cfg, state)
+    if cfg.dem_pair_contacts:
+        if dem_idx is None:
+            raise ValueError("checkpoint: nbrs/dem_idx missing (the DEM spring histories cannot be realigned)")
+        state = state._replace(dem=state.dem._replace(pair_spring=dem.realign_springs(
+            state.dem.pair_spring, jnp.asarray(dem_idx), nbrs.dem.idx)))
+    return align_springs(cfg, state, nbrs), nbrs
+
+
+def _frames_before(start_step: int, steps_per_frame: int, n: int, error_step: int) -> int:
+    """How many of a chunk's ``n`` frames (frame i at step start_step + (i + 1) steps_per_frame)
+    come before ``error_step``, the first step whose state is bad."""
+    return max(0, min(n, (error_step - start_step - 1) // steps_per_frame))
+
+
+def _write_chunk(writer, cfg, frames, diagnostics_fn, checkpoint):
+    fields, series = split_frames(cfg, frames)
+    if diagnostics_fn is not None:
+        series.update(diagnostics_fn(frames))
+    writer.write_frames(frames["time"], fields, series=series, checkpoint=checkpoint)
+
+
+def run(cfg, params, state, *, n_frames: int, steps_per_frame: int, frames_per_chunk: int = 10,
+        writer=None, save_fn: Callable = default_save, progress: bool = True, nbrs=None,
+        diagnostics_fn: Callable | None = None) -> RunResult:
+    """Run ``n_frames`` frames in chunks of ``frames_per_chunk`` frames.
+
+    After each chunk the host checks the neighbour-list overflow flag (on overflow the list
+    is reallocated with more capacity from the chunk's start positions and the chunk is
+    recomputed, so no pair is ever dropped), decodes error bits (raising
+    :class:`SimulationError` naming the step, the particle and the field, after writing the
+    chunk's frames from before the failing step), and commits the chunk to ``writer`` (a
+    :class:`jaxsph.io.FrameWriter`): entries of ``save_fn`` over all N particles ([F, N, ...])
+    become frames, every other per-frame entry (and ``diagnostics_fn(frames)``, if given) a time
+    series, and the state at the chunk's end a checkpoint (:func:`checkpoint_arrays`) to resume
+    from. Chunks that compile are timed apart (``compile_s``) from those on compiled code
+    (``wall_s``, ``timed_steps``). To continue a run, pass the state and lists of
+    :func:`restore` as ``state`` and ``nbrs``.
+    """
+    for name, value in (("n_frames", n_frames), ("steps_per_frame", steps_per_frame),
+                        ("frames_per_chunk", frames_per_chunk)):
+        if not (isinstance(value, (int, np.integer)) and value >= 1):
+            raise ValueError(f"{name} = {value!r}: must be an integer >= 1")
+    check_state(cfg, state)
+    check_dt(cfg, params, state=state)
+    if nbrs is None:
+        state, nbrs = prepare(cfg, params, state)
+    else:
+        state = align_springs(cfg, state, nbrs)
+    from tqdm.auto import tqdm
+
+    bar = tqdm(total=n_frames, desc=cfg.name, unit="frame", disable=not progress)
+    chunks, done, recomputed = [], 0, 0
+    wall = compile_s = 0.0
+    timed_steps = 0
+    compiled = set()  # (chunk length, capacities) already compiled
+    while done < n_frames:
+        n = min(frames_per_chunk, n_frames - done)
+        start_state, start_nbrs = state, nbrs
+        key = (n,) + neighbors.capacity_key(start_nbrs)
+        t0 = _time.perf_counter()
+        new_state, new_nbrs, frames = rollout(cfg, params, start_state, start_nbrs, n, steps_per_frame, save_fn)
+        overflow = bool(neighbors.overflowed(new_nbrs))
+        elapsed = _time.perf_counter() - t0
+        if overflow:
+            # Recompute the chunk from its saved start with capacities that cover both ends of it.
+            recomputed += 1
+            if recomputed > MAX_RECOMPUTES:
+                raise SimulationError(f"{cfg.name}: neighbour list still overflowing after {MAX_RECOMPUTES} "
+                                      f"reallocations (capacities {neighbors.capacity_key(start_nbrs)}) at step "
+                                      f"{int(start_state.step)}")
+            nbrs = neighbors.reallocate(cfg, new_nbrs, start_state, [start_state, new_state])
+            state = start_state
+            if cfg.dem_pair_contacts:  # carry the contact history onto the new list's slots
+                state = state._replace(dem=state.dem._replace(pair_spring=dem.realign_springs(
+                    state.dem.pair_spring, start_nbrs.dem.idx, nbrs.dem.idx)))
+            continue
+        if key in compiled:
+            wall += elapsed
+            timed_steps += n * steps_per_frame
+        else:
+            compile_s += elapsed
+            compiled.add(key)
+        frames = jax.tree_util.tree_map(np.asarray, frames)
+        if int(new_state.error):
+            # Keep what was valid: the frames before the failing step, then stop with its message.
+            message = diagnostics.describe_error(cfg, new_state)
+            keep = _frames_before(int(start_state.step), steps_per_frame, n, int(new_state.error_step))
+            if keep and writer is not None:
+                valid = jax.tree_util.tree_map(lambda a: a[:keep], frames)
+                _write_chunk(writer, cfg, valid, diagnostics_fn, None)
+            bar.close()
+            raise SimulationError(f"{message}; {done + keep} frame(s) before it "
+                                  f"{'were written' if writer is not None else 'were computed'}")
+        state, nbrs = new_state, new_nbrs
+        if writer is not None:
+            _write_chunk(writer, cfg, frames, diagnostics_fn, checkpoint_arrays(cfg, state, nbrs))
+        chunks.append(frames)
+        done += n
+        bar.update(n)
+    bar.close()
+    all_frames = {k: np.concatenate([c[k] for c in chunks]) for k in chunks[0]} if chunks else {}
+    return RunResult(state, nbrs, all_frames, wall, compile_s, recomputed, timed_steps)
