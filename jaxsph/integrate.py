@@ -1,4 +1,4 @@
-"""Time stepping: the step and the scans over steps and frames.
+"""Time stepping: the step as stages, and the scans over steps and frames.
 
 Scheme: kick–drift–kick leapfrog (velocity Verlet) with one right-hand-side
 evaluation per step::
@@ -13,6 +13,11 @@ part, so energy does not drift over the 10⁵–10⁶ steps of a weakly
 compressible run, it is second order, and it costs one force evaluation per
 step (a predictor–corrector costs two). Velocity-dependent terms (viscosity)
 see a first-order velocity predictor, as in Monaghan's (2005) leapfrog.
+
+One step (:func:`make_step`) is five stages, each under ``jax.named_call`` so a profile
+attributes its time: ``predict`` → ``neighbours`` → ``evaluate`` → ``correct`` → ``errors``.
+Each sub-model the scene declares (SPH particles, rigid bodies, DEM disks, solid stress)
+supplies its own part of the predictor and corrector (:mod:`jaxsph.steppers`).
 
 ``rollout`` = outer ``lax.scan`` over frames × inner ``lax.scan`` over steps,
 jit-compiled once per (scene config, frame and step counts, capacities). The
@@ -31,13 +36,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import boundaries, dem, neighbors, rigid, solid
+from . import neighbors, steppers
 from .compilation import CPU_COMPILER_OPTIONS, _replicated, jit_tuned  # noqa: F401 (re-exported)
 from .physics import make_rhs
 from .stability import (ACOUSTIC_CFL, DEFAULT_SAFETY, FORCE_NUMBER, FULL_CFL_DAMPING,  # noqa: F401 (re-exported)
                         MIN_FLUID_DAMPING, SOLID_CFL, VISCOUS_NUMBER, WEAK_DAMPING_CFL, _max_speed,
                         check_dissipation, check_dt, check_state, fluid_damping, stability_bounds, stable_dt)
-from .state import ERR_ESCAPED, ERR_NAN, State
+from .state import State
+from .steppers import drift_bodies as _drift_bodies, kick_bodies as _kick_bodies  # noqa: F401 (re-exported)
 
 # The host driver imports this module, so its names are re-exported lazily (PEP 562).
 _DRIVER_NAMES = ("MAX_RECOMPUTES", "RunResult", "SimulationError", "_frames_before", "_write_chunk",
@@ -62,141 +68,59 @@ def trace_count() -> int:
     return _TRACES["rollout"]
 
 
-def _drift_bodies(bodies, dt):
-    """First half kick and drift of the bodies of a :class:`DemState` or :class:`RigidState`
-    (translation and rotation, eqs. 14–15): returns (v½, ω½, the bodies at the new position and
-    angle with the predicted velocities v½ + ½Δt a, ω½ + ½Δt α at which the rates are evaluated)."""
-    half = 0.5 * dt
-    v_half = bodies.velocity + half * bodies.acceleration
-    w_half = bodies.omega + half * bodies.angular_acceleration
-    pred = bodies._replace(position=bodies.position + dt * v_half, angle=bodies.angle + dt * w_half,
-                           velocity=v_half + half * bodies.acceleration,
-                           omega=w_half + half * bodies.angular_acceleration)
-    return v_half, w_half, pred
-
-
-def _kick_bodies(pred, v_half, w_half, acceleration, angular_acceleration, half, **rates):
-    """Second half kick of :func:`_drift_bodies`' bodies with the new rates; ``rates``: other
-    fields to store (spring histories, coupling forces)."""
-    return pred._replace(velocity=v_half + half * acceleration, omega=w_half + half * angular_acceleration,
-                         acceleration=acceleration, angular_acceleration=angular_acceleration, **rates)
-
-
 def make_step(cfg, member_axis=None):
     """``step(params, state, nbrs) -> (state, nbrs)``: one leapfrog step with error bits.
     ``member_axis``: name of an enclosing ensemble vmap axis (the neighbour-rebuild decision is
     then shared by all members, :func:`jaxsph.neighbors.update`).
 
-    DEM disks follow the same kick–drift–kick (translation and rotation, eqs. 14–15); the rates of
-    both phases are evaluated together at the new positions, so the coupling forces on disk and
-    fluid are equal and opposite at the same instant."""
+    The stages (module docstring) over the sub-models of :func:`jaxsph.steppers.for_scene`,
+    composed here at trace time from the static config. DEM disks follow the same kick–drift–kick
+    (translation and rotation, eqs. 14–15); the rates of all sub-models are evaluated together at
+    the predicted state, so the coupling forces on disk and fluid are equal and opposite at the
+    same instant."""
     rhs = make_rhs(cfg)
     box = jnp.asarray(cfg.box)
+    models = steppers.for_scene(cfg)
     has_dem = cfg.physics.dem is not None
-    sm = cfg.physics.solid
-    plastic = sm is not None and sm.plasticity is not None
-    s0, s1 = cfg.solid_range
-    has_rigid = cfg.physics.rigid is not None
-    r0, r1 = cfg.phases.get("rigid", (0, 0))
+
+    @jax.named_call
+    def predict(params, state):
+        pred, memos = state, []
+        for m in models:
+            pred, memo = m.predict(params, state, pred)
+            memos.append(memo)
+        return pred, memos
+
+    @jax.named_call
+    def neighbours(pred, nbrs):
+        new_nbrs = neighbors.update(cfg, pred.position, pred.dem.position if has_dem else None, nbrs, member_axis)
+        for m in models:
+            pred = m.after_update(pred, nbrs, new_nbrs)
+        return pred, new_nbrs
+
+    @jax.named_call
+    def evaluate(params, pred, nbrs):
+        return rhs(params, pred, nbrs)
+
+    @jax.named_call
+    def correct(params, state, pred, rates, memos):
+        # the clock; a sub-model the scene does not declare leaves its field None
+        new = state._replace(time=state.time + params.dt, step=state.step + 1, dem=None, solid=None, rigid=None)
+        for m, memo in zip(models, memos):
+            new = m.correct(params, state, pred, rates, memo, new)
+        return new
+
+    @jax.named_call
+    def errors(state):
+        return steppers.flag_errors(models, state, box)
 
     def step(params, state: State, nbrs):
-        dt = params.dt
-        half = 0.5 * dt
-        v_half = state.velocity + half * state.acceleration
-        rho_half = state.density + half * state.density_rate
-        position = state.position + dt * v_half
-        pred = state._replace(position=position, velocity=v_half + half * state.acceleration,
-                              density=rho_half + half * state.density_rate)
-        if has_rigid:
-            # Rigid bodies: the same kick–drift–kick on (X, V) and (θ, ω); their particles are placed
-            # exactly on the moved body (x_j = X + R(θ) o_j), not drifted one by one.
-            rv_half, rw_half, rs_pred = _drift_bodies(state.rigid, dt)
-            x_j, v_j = rigid.particle_kinematics(rs_pred)
-            position = position.at[r0:r1].set(x_j)
-            pred = pred._replace(position=position, velocity=pred.velocity.at[r0:r1].set(v_j), rigid=rs_pred)
-        dem_position = None
-        if has_dem:
-            dv_half, w_half, d_pred = _drift_bodies(state.dem, dt)
-            dem_position = d_pred.position
-            pred = pred._replace(dem=d_pred)
-        if sm is not None:
-            # The stress is a density-like field of the same kick–drift–kick: τ½ = τⁿ + ½Δt τ̇ⁿ, the
-            # rates are evaluated at the predictor τⁿ + Δt τ̇ⁿ (scaled back onto the current yield
-            # surface), and the step ends with the radial return of τ½ + ½Δt τ̇ⁿ⁺¹ (eq. 12).
-            so = state.solid
-            tau_half = so.stress + half * so.stress_rate
-            tau_pred = so.stress + dt * so.stress_rate
-            if plastic:
-                tau_pred = solid.scale_to_yield(tau_pred, so.plastic_strain, so.plastic_strain_rate,
-                                                params.solid.johnson_cook)
-            pred = pred._replace(solid=so._replace(stress=tau_pred))
-        new_nbrs = neighbors.update(cfg, position, dem_position, nbrs, member_axis)
-        if cfg.dem_pair_contacts:
-            pred = pred._replace(dem=pred.dem._replace(pair_spring=dem.realign_springs(
-                pred.dem.pair_spring, nbrs.dem.idx, new_nbrs.dem.idx)))
-            d_pred = pred.dem
-        nbrs = new_nbrs
-        rates = rhs(params, pred, nbrs)
-        velocity = v_half + half * rates.acceleration
-        density = boundaries.clamp_wall_density(cfg, rho_half + half * rates.density_rate, params) \
-            if cfg.n_sph else pred.density
-        new_solid = None
-        if sm is not None:
-            tau_trial = tau_half + half * rates.solid.stress_rate
-            if plastic:
-                rm = solid.radial_return(tau_trial, so.plastic_strain, dt, params.solid.shear_modulus,
-                                         params.solid.johnson_cook)
-                work = so.plastic_work + solid.von_mises(rm.tau) * rm.delta_eps_p / density[s0:s1]
-                new_solid = so._replace(stress=rm.tau, stress_rate=rates.solid.stress_rate,
-                                        plastic_strain=rm.eps_p, plastic_strain_rate=rm.eps_p_rate,
-                                        plastic_work=work)
-            else:
-                new_solid = so._replace(stress=tau_trial, stress_rate=rates.solid.stress_rate)
-            new_solid = new_solid._replace(heat=so.heat + dt * rates.solid.heat_rate,
-                                           friction_heat=so.friction_heat + dt * rates.solid.friction_heat_rate)
-        new_dem = None
-        if has_dem:
-            r = rates.dem
-            new_dem = _kick_bodies(d_pred, dv_half, w_half, r.acceleration, r.angular_acceleration, half,
-                                   wall_spring=r.wall_spring, pair_spring=r.pair_spring,
-                                   fluid_force=r.coupling_force, porosity=r.porosity,
-                                   fluid_velocity=r.fluid_velocity)
-        new_rigid = None
-        if has_rigid:
-            rr = rates.rigid
-            new_rigid = _kick_bodies(rs_pred, rv_half, rw_half, rr.acceleration, rr.angular_acceleration, half,
-                                     contact_force=rr.contact_force, fluid_force=rr.fluid_force)
-            velocity = velocity.at[r0:r1].set(rigid.particle_kinematics(new_rigid)[1])
-        state = state._replace(position=position, velocity=velocity, density=density,
-                               acceleration=rates.acceleration, density_rate=rates.density_rate,
-                               time=state.time + dt, step=state.step + 1, dem=new_dem, solid=new_solid,
-                               rigid=new_rigid)
-        return _flag_errors(state, box), nbrs
+        pred, memos = predict(params, state)
+        pred, nbrs = neighbours(pred, nbrs)
+        rates = evaluate(params, pred, nbrs)
+        return errors(correct(params, state, pred, rates, memos)), nbrs
 
     return step
-
-
-def _flag_errors(state: State, box) -> State:
-    """Set error bits; remember the first step and particle that raised one (O(N) per step).
-    DEM disk i is reported as particle N + i."""
-    def bad_rows(position, velocity, scalars):
-        finite = jnp.all(jnp.isfinite(position), axis=1) & jnp.all(jnp.isfinite(velocity), axis=1)
-        for s in scalars:
-            finite = finite & jnp.isfinite(s)
-        inside = jnp.all((position >= 0.0) & (position < box), axis=1)
-        return ~finite, finite & ~inside
-
-    bad_nan, bad_out = bad_rows(state.position, state.velocity, (state.density,))
-    if state.dem is not None:
-        dn, do = bad_rows(state.dem.position, state.dem.velocity, (state.dem.omega,))
-        bad_nan, bad_out = jnp.concatenate([bad_nan, dn]), jnp.concatenate([bad_out, do])
-    code = jnp.where(jnp.any(bad_nan), ERR_NAN, 0) | jnp.where(jnp.any(bad_out), ERR_ESCAPED, 0)
-    first = (state.error == 0) & (code != 0)
-    particle = jnp.argmax(bad_nan | bad_out).astype(jnp.int32)
-    return state._replace(
-        error=state.error | code,
-        error_step=jnp.where(first, state.step, state.error_step),
-        error_particle=jnp.where(first, particle, state.error_particle))
 
 
 # ---- rollout ---------------------------------------------------------------------
