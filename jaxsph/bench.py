@@ -14,7 +14,7 @@ For each size (number of FLUID particles n; dam_break dx = sqrt(2/n) in units of
 
 ``particle_steps_per_s`` = fluid particles × steps / wall_s. The split of a step:
 ``forces_ms_per_step`` is the jitted right-hand side alone (``physics.make_rhs``) at the final
-state, averaged over ~20 calls; ``rebuild_ms`` is one forced neighbour-list rebuild
+state, averaged over ~20 calls, and ``stage_ms`` its split by named stage (:func:`stage_profile`); ``rebuild_ms`` is one forced neighbour-list rebuild
 (``neighbors.update_sph`` with the Verlet reference moved away), averaged. ``rebuilds`` counts
 the list rebuilds during the timed chunk.
 
@@ -148,6 +148,7 @@ def measure(n_fluid: int, steps: int | None = None, dtype: str = "float32", forc
     rebuild = jit_tuned()(lambda position, nb: neighbors.update_sph(cfg, position, nb._replace(
         reference=nb.reference + 1e3)))
     rebuild_ms = _mean_ms(rebuild, (state.position, nbrs), rebuild_calls)
+    stages = stage_profile(cfg, params, state, nbrs, force_calls)
 
     record = {
         "case": CASE,
@@ -160,6 +161,7 @@ def measure(n_fluid: int, steps: int | None = None, dtype: str = "float32", forc
         "step_ms": round(1e3 * wall_s / steps, 4),
         "forces_ms_per_step": round(forces_ms, 4),
         "rebuild_ms": round(rebuild_ms, 4),
+        "stage_ms": stages,
         "rebuilds": rebuilds,
         "K": int(nbrs.idx.shape[1]),
         "dtype": dtype,
@@ -177,6 +179,30 @@ def measure(n_fluid: int, steps: int | None = None, dtype: str = "float32", forc
     if int(state.error):
         record["error"] = diagnostics.describe_error(cfg, state)
     return record
+
+
+def stage_profile(cfg, params, state, nbrs, calls: int = 20) -> dict:
+    """Milliseconds per right-hand side spent in each named stage (``physics.STAGES``): the first
+    k active stages are compiled as one program (as the rollout compiles them: jit_tuned, the row
+    split on) and timed, k = 1, 2, ...; a stage's share is the difference to the k − 1 prefix (a
+    later stage may read what an earlier one shared, so stages are not timed alone). The sum is
+    the whole right-hand side's time; a share within ~0.05 ms of 0 is below the timing noise."""
+    from .compilation import jit_tuned
+    from .physics import active_stages, make_stage_rates, split_rows
+
+    names = active_stages(cfg)
+    out, before = {}, 0.0
+    for k in range(1, len(names) + 1):
+        fn = make_stage_rates(cfg, names[:k])
+
+        def prefix(p, s, n, fn=fn):
+            with split_rows():
+                return fn(p, s, n)
+
+        ms = _mean_ms(jit_tuned()(prefix), (params, state, nbrs), calls)
+        out[names[k - 1]] = round(ms - before, 4)
+        before = ms
+    return out
 
 
 def moving_particles(cfg) -> int:
@@ -211,6 +237,7 @@ def measure_scene(case: str, steps: int | None = None, dtype: str = "float32", f
     rhs = jit_tuned()(make_rhs(cfg))
     forces_ms = _mean_ms(rhs, (params, final.state, final.nbrs), force_calls)
     moving = moving_particles(cfg)
+    stages = stage_profile(cfg, params, final.state, final.nbrs, force_calls)
     record = {
         "case": case,
         "particles": moving,
@@ -221,6 +248,7 @@ def measure_scene(case: str, steps: int | None = None, dtype: str = "float32", f
         "particle_steps_per_s": moving * steps / wall_s,
         "step_ms": round(1e3 * wall_s / steps, 4),
         "forces_ms_per_step": round(forces_ms, 4),
+        "stage_ms": stages,
         "recomputed_chunks": res.recomputed_chunks,
         "dtype": dtype,
         "backend": jax.default_backend(),

@@ -275,6 +275,19 @@ class Physics:
                 raise ValueError("physics.coupling: needs both physics.fluid and physics.dem")
 
 
+# The SPH phases, in their order in the particle arrays: (name, the SceneConfig field counting its
+# particles, what it is). Every range in the code derives from this table (SceneConfig.phases):
+# a new phase (e.g. the jet's inlet buffer, docs/design.md §10) is one row here and one count field,
+# then its own stage module and the scene that fills it.
+PHASE_TABLE = (
+    ("fluid", "n_fluid", "free fluid particles (eqs. 6–8)"),
+    ("wall", "n_wall", "dynamic dummy wall particles: density only, at rest"),
+    ("solid", "n_solid", "free solid particles (eqs. 9–13)"),
+    ("support", "n_support", "solid particles with prescribed velocity (they share the solid's stress)"),
+    ("rigid", "n_rigid", "SPH particles of rigid bodies, moved by their body"),
+)
+
+
 @dataclass(frozen=True)
 class SceneConfig:
     """Static configuration of one scene (hashable; a ``jax.jit`` static argument).
@@ -388,7 +401,7 @@ class SceneConfig:
     # ---- derived, static -------------------------------------------------
     @property
     def n_sph(self) -> int:
-        return self.n_fluid + self.n_wall + self.n_solid + self.n_support + self.n_rigid
+        return sum(getattr(self, field) for _, field, _ in PHASE_TABLE)
 
     @property
     def n_solid_all(self) -> int:
@@ -426,27 +439,37 @@ class SceneConfig:
     def dem_cutoff(self) -> float:
         return self.physics.dem.pair_cutoff + self.dem_skin
 
+    def phase_range(self, *names) -> tuple:
+        """Static (start, stop) of the contiguous run of phases ``names`` in :data:`PHASE_TABLE`
+        order, empty ones included ((start, start) when all are empty)."""
+        start, ranges = 0, {}
+        for name, field, _ in PHASE_TABLE:
+            stop = start + getattr(self, field)
+            ranges[name] = (start, stop)
+            start = stop
+        unknown = [n for n in names if n not in ranges]
+        if unknown:
+            raise ValueError(f"phases {unknown}: unknown; the phases are {[n for n, _, _ in PHASE_TABLE]}")
+        return ranges[names[0]][0], ranges[names[-1]][1]
+
     @property
     def fluid_range(self) -> tuple:
-        return (0, self.n_fluid)
+        return self.phase_range("fluid")
 
     @property
     def wall_range(self) -> tuple:
-        return (self.n_fluid, self.n_fluid + self.n_wall)
+        return self.phase_range("wall")
 
     @property
     def solid_range(self) -> tuple:
         """Free and supported solid particles together (they share the stress state)."""
-        start = self.n_fluid + self.n_wall
-        return (start, start + self.n_solid_all)
+        return self.phase_range("solid", "support")
 
     @property
     def phases(self) -> dict:
-        """Phase name -> static (start, stop) in the SPH arrays; empty phases are left out."""
-        s0 = self.n_fluid + self.n_wall
-        out = {"fluid": self.fluid_range, "wall": self.wall_range, "solid": (s0, s0 + self.n_solid),
-               "support": (s0 + self.n_solid, s0 + self.n_solid_all),
-               "rigid": (s0 + self.n_solid_all, s0 + self.n_solid_all + self.n_rigid)}
+        """Phase name -> static (start, stop) in the SPH arrays, in :data:`PHASE_TABLE` order;
+        empty phases are left out."""
+        out = {name: self.phase_range(name) for name, _, _ in PHASE_TABLE}
         return {k: v for k, v in out.items() if v[1] > v[0]}
 
     @property

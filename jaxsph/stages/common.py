@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 from typing import NamedTuple, Optional
 
+import jax
 import jax.numpy as jnp
 
 from ..eos import get_eos
@@ -133,6 +134,13 @@ class StageRates:
         return out
 
 
+# pytrees, so a jitted function may return them (stage profiles, tests)
+jax.tree_util.register_dataclass(BodyLoads, data_fields=["force", "torque", "acceleration", "angular_acceleration"],
+                                 meta_fields=[])
+jax.tree_util.register_dataclass(StageRates, data_fields=["acc", "drho", "solid", "dem", "rigid", "shared"],
+                                 meta_fields=[])
+
+
 def assemble(cfg, rates: StageRates, state) -> Rates:
     """The step's :class:`Rates`: the per-phase SPH rates concatenated in phase order (a phase
     without an entry gets zeros)."""
@@ -156,7 +164,7 @@ def make_pressure(cfg):
     the fluid EOS (the dynamic boundary's dummies are fluid-like)."""
     fm = cfg.physics.fluid
     eos = get_eos(fm.eos)
-    nf = cfg.n_fluid
+    f0, f1 = cfg.fluid_range
 
     def pressure(params, density, porosity=None):
         if porosity is not None:
@@ -167,7 +175,7 @@ def make_pressure(cfg):
             p = eos.pressure(density, 0.0, params.fluid.eos)
         if fm.negative_pressure == "clamp":
             # Free-surface treatment: fluid particles carry no tension, P = max(P, 0).
-            p = jnp.concatenate([jnp.maximum(p[:nf], 0.0), p[nf:]])
+            p = jnp.concatenate([p[:f0], jnp.maximum(p[f0:f1], 0.0), p[f1:]])
         return p
 
     return pressure
