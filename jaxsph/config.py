@@ -305,7 +305,7 @@ class SceneConfig:
     nbr_capacity: int = 0  # max SPH neighbours per particle K; 0 -> estimated at allocation
     point_capacity: int = 0  # max SPH particles within 2 h_c of a point; 0 -> estimated
     dtype: str = "float32"
-    # SPH–SPH list builder: "strips" (cell-sorted strips, neighbors._build_sph; 0.44x the rebuild
+    # SPH–SPH list builder: "strips" (cell-sorted strips, neighbors.strips._build_sph; 0.44x the rebuild
     # time) or "jax_md" (jax-md's cell list, the design's original; same pair sets)
     sph_search: str = "strips"
     extras: tuple = field(default=())  # scene-specific static (key, value) pairs, e.g. geometry

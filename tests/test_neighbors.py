@@ -169,7 +169,7 @@ def test_verlet_skin_rule(jittered):
 
 
 def test_verlet_relative_moves(jittered):
-    """The list is kept while nearby particles move together (neighbors._sph_list_stale): a
+    """The list is kept while nearby particles move together (neighbors.stale._sph_list_stale): a
     translation of every particle by 2 skin keeps it; for random smooth displacement fields (a
     translation up to 2 skin plus a wave of up to 1.5 skin) a kept list always holds every
     pair within 2h (brute force), and some of them are kept although particles moved > skin/2."""
@@ -334,7 +334,7 @@ def test_wall_row_overflow_is_flagged_and_recovered(dam_break_small):
 
 def test_wall_skin_keeps_the_list_while_fluid_slides_over_walls(dam_break_small):
     """Walls never move, so a pair with a wall particle, listed out to 2h + wall skin, is missed
-    only once the other particle alone has moved by the wall skin (neighbors._sph_list_stale).
+    only once the other particle alone has moved by the wall skin (neighbors.stale._sph_list_stale).
     All fluid sliding by 0.9 wall skin (1.44 skin: the classic and the old relative test would
     rebuild) keeps the list, and it still holds every pair within 2h (brute force); by 1.05 wall
     skin it rebuilds. Random smooth displacement fields of the fluid (translation up to 0.9 wall

@@ -1,0 +1,119 @@
+"""The lists a scene carries, as one value: allocate (host), update (jit-safe), reallocate after an
+overflow (host), and their capacities."""
+from __future__ import annotations
+
+import functools
+
+import jax.numpy as jnp
+
+from .dem import allocate_dem, reallocate_dem, update_dem
+from .lists import SceneNeighbors
+from .points import allocate_points, reallocate_points, update_points
+from .sph import allocate_sph, reallocate_sph, update_sph
+
+
+def overflowed(nbrs) -> jnp.ndarray:
+    """True if a list (or its cell list) ran out of capacity since allocation."""
+    if nbrs is None:
+        return jnp.zeros((), bool)
+    if isinstance(nbrs, SceneNeighbors):
+        flags = [x.overflow for x in nbrs if x is not None]
+        return functools.reduce(jnp.logical_or, flags, jnp.zeros((), bool))
+    return nbrs.overflow
+
+
+def _dem_position(state):
+    return state.dem.position
+
+
+def _bundled(cfg) -> bool:
+    return cfg.physics.coupling is not None or cfg.dem_pair_contacts or cfg.dem_solid_contact
+
+
+def _needs_points(cfg) -> bool:
+    """The SPH-to-disk search at 2 h_c: porosity coupling or solid–abrasive contact."""
+    return cfg.physics.coupling is not None or cfg.dem_solid_contact
+
+
+def allocate(cfg, state, capacity: int | None = None):
+    """The neighbour lists ``cfg`` needs, built on the host: a :class:`SphNeighbors` for SPH-only
+    scenes, a :class:`SceneNeighbors` when disks couple to the fluid or touch each other, ``None``
+    when the scene needs no list (e.g. one disk without fluid)."""
+    sph = allocate_sph(cfg, state.position, capacity) if cfg.n_sph else None
+    if not _bundled(cfg):
+        return sph
+    pts = allocate_points(cfg, state.position, _dem_position(state)) if _needs_points(cfg) else None
+    dem = allocate_dem(cfg, _dem_position(state)) if cfg.dem_pair_contacts else None
+    return SceneNeighbors(sph, pts, dem)
+
+
+def capacities(nbrs) -> tuple:
+    """(K, cell capacity) of each list present, in the order sph, points, dem."""
+    if nbrs is None:
+        return ()
+    if isinstance(nbrs, SceneNeighbors):
+        return sum((capacities(x) for x in nbrs if x is not None), ())
+    return (int(nbrs.idx.shape[-1]), int(nbrs.cells.cell_capacity))
+
+
+def allocate_at(cfg, state, caps: tuple):
+    """Like :func:`allocate` with the capacities ``caps`` (as :func:`capacities` returns them; each
+    raised to what ``state`` needs)."""
+    caps = list(caps)
+
+    def caps_kw():  # by keyword: allocate_sph / allocate_points take headroom before cell_capacity
+        return dict(capacity=caps.pop(0), cell_capacity=caps.pop(0))
+
+    sph = allocate_sph(cfg, state.position, **caps_kw()) if cfg.n_sph else None
+    if not _bundled(cfg):
+        return sph
+    pts = allocate_points(cfg, state.position, _dem_position(state), **caps_kw()) if _needs_points(cfg) else None
+    dem = allocate_dem(cfg, _dem_position(state), **caps_kw()) if cfg.dem_pair_contacts else None
+    return SceneNeighbors(sph, pts, dem)
+
+
+def update(cfg, position, dem_position, nbrs, axis_name=None):
+    """Jit-safe Verlet update of whatever ``allocate`` returned (``axis_name``: the vmap axis of an
+    ensemble, see :func:`_across_members`)."""
+    if nbrs is None:
+        return None
+    if isinstance(nbrs, SceneNeighbors):
+        return SceneNeighbors(
+            None if nbrs.sph is None else update_sph(cfg, position, nbrs.sph, axis_name),
+            None if nbrs.points is None else update_points(cfg, position, dem_position, nbrs.points, axis_name),
+            None if nbrs.dem is None else update_dem(cfg, dem_position, nbrs.dem, axis_name))
+    return update_sph(cfg, position, nbrs, axis_name)
+
+
+def sph_part(nbrs):
+    return nbrs.sph if isinstance(nbrs, SceneNeighbors) else nbrs
+
+
+def reallocate(cfg, nbrs, state, seen_states):
+    """Grow whichever list overflowed so it covers every state in ``seen_states``; every list is
+    rebuilt at ``state`` (the others at their current capacities)."""
+    if not isinstance(nbrs, SceneNeighbors):
+        return reallocate_sph(cfg, nbrs, state.position, [s.position for s in seen_states])
+    sph, pts, dem = nbrs
+    if sph is not None:
+        sph = (reallocate_sph(cfg, sph, state.position, [s.position for s in seen_states]) if bool(sph.overflow)
+               else allocate_sph(cfg, state.position, sph.idx.shape[1], cell_capacity=sph.cells.cell_capacity))
+    if pts is not None:
+        pts = (reallocate_points(cfg, pts, state.position, _dem_position(state),
+                                 [(s.position, _dem_position(s)) for s in seen_states]) if bool(pts.overflow)
+               else allocate_points(cfg, state.position, _dem_position(state), pts.idx.shape[1],
+                                    cell_capacity=pts.cells.cell_capacity))
+    if dem is not None:
+        dem = (reallocate_dem(cfg, dem, _dem_position(state), [_dem_position(s) for s in seen_states])
+               if bool(dem.overflow) else allocate_dem(cfg, _dem_position(state), dem.idx.shape[1],
+                                                       dem.cells.cell_capacity))
+    return SceneNeighbors(sph, pts, dem)
+
+
+def capacity_key(nbrs) -> tuple:
+    """Static shapes of the lists (a new key means a recompile)."""
+    if nbrs is None:
+        return ()
+    if isinstance(nbrs, SceneNeighbors):
+        return sum((capacity_key(x) for x in nbrs if x is not None), ())
+    return (nbrs.idx.shape, nbrs.cells.cell_capacity)
