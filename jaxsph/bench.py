@@ -95,7 +95,8 @@ def _chunk(cfg, params, state, nbrs, steps):
             return new_state, new_nbrs, elapsed, attempt + 1, False, nbrs
         if attempt == MAX_RETRIES:
             break
-        nbrs = neighbors.reallocate_sph(cfg, nbrs, state.position, [state.position, new_state.position])
+        nbrs = nbrs._replace(sph=neighbors.reallocate_sph(cfg, nbrs.sph, state.position,
+                                                          [state.position, new_state.position]))
     return new_state, new_nbrs, elapsed, MAX_RETRIES + 1, True, nbrs
 
 
@@ -129,7 +130,7 @@ def measure(n_fluid: int, steps: int | None = None, dtype: str = "float32", forc
     # 1: from rest, compile + run
     state, nbrs, compile_s, tries1, over1, _ = _chunk(cfg, params, state, nbrs, steps)
     t_start = float(state.time)
-    rebuilds0 = int(nbrs.rebuilds)
+    rebuilds0 = int(nbrs.sph.rebuilds)
     # 2: identical length, continuing: the steady state
     start = state
     state, nbrs, wall_s, tries2, over2, start_nbrs = _chunk(cfg, params, state, nbrs, steps)
@@ -139,14 +140,14 @@ def measure(n_fluid: int, steps: int | None = None, dtype: str = "float32", forc
         state, nbrs, _ = _block(integrate.rollout(cfg, params, start, start_nbrs, 1, steps, _save_time_only))
         wall_s = time.perf_counter() - t0
     # After a reallocation the counter restarts at 0.
-    rebuilds = int(nbrs.rebuilds) - rebuilds0 if tries2 == 1 else int(nbrs.rebuilds)
+    rebuilds = int(nbrs.sph.rebuilds) - rebuilds0 if tries2 == 1 else int(nbrs.sph.rebuilds)
 
     # compiled as the rollout is (integrate.jit_tuned), so the split matches the step
     rhs = integrate.jit_tuned()(make_rhs(cfg))
     forces_ms = _mean_ms(rhs, (params, state, nbrs), force_calls)
     rebuild = integrate.jit_tuned()(lambda position, nb: neighbors.update_sph(cfg, position, nb._replace(
         reference=nb.reference + 1e3)))
-    rebuild_ms = _mean_ms(rebuild, (state.position, nbrs), rebuild_calls)
+    rebuild_ms = _mean_ms(rebuild, (state.position, nbrs.sph), rebuild_calls)
 
     record = {
         "case": CASE,
@@ -160,7 +161,7 @@ def measure(n_fluid: int, steps: int | None = None, dtype: str = "float32", forc
         "forces_ms_per_step": round(forces_ms, 4),
         "rebuild_ms": round(rebuild_ms, 4),
         "rebuilds": rebuilds,
-        "K": int(nbrs.idx.shape[1]),
+        "K": int(nbrs.sph.idx.shape[1]),
         "dtype": dtype,
         "backend": jax.default_backend(),
         "device": str(jax.devices()[0]),

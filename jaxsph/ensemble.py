@@ -9,14 +9,15 @@ once per member). Params are either shared (``params_axis=None``, the default) o
 (``params_axis=0``, or any ``jax.vmap`` in_axes prefix of the params tree, e.g. only
 ``dem.restitution`` batched).
 
-Neighbour lists. DEM-only scenes have none (``nbrs`` is ``None``). For SPH scenes the capacities
+Neighbour lists. DEM-only scenes without pair contacts have none (``nbrs`` is an empty
+``neighbors.SceneNeighbors(None, None, None)``, not batched). Otherwise the capacities
 are allocated once for the *worst* member: :func:`allocate_neighbors` builds each member's list
 with ``jaxsph.neighbors.allocate`` to find its needs, takes the largest row capacity K and cell
 capacity over all members (and likewise for the SPH-to-DEM list of coupled scenes), then builds
-every member's own list at those capacities (``neighbors.allocate_sph(cfg, pos, K,
-cell_capacity=...)``) and stacks them: a list is a pytree of arrays with static capacities, so
-equal capacities make it batchable. If a member overflows during the run, all lists are grown
-to cover the worst member's start and end and the run is redone (as ``integrate.run`` does per
+every member's own list at those capacities (``neighbors.allocate_at(cfg, state, caps)``) and
+stacks them: a list is a pytree of arrays with static capacities, so
+equal capacities make it batchable. If a member overflows during the run, the lists that
+overflowed are grown to cover the worst member's start and end and the run is redone (as ``integrate.run`` does per
 chunk). The vmap carries the axis name ``"members"`` and the Verlet update takes the largest
 displacement over all members (``lax.pmax``), so one unbatched decision rebuilds every member's
 list or none: without it ``lax.cond`` under ``vmap`` becomes a select that rebuilds every list at
@@ -109,12 +110,13 @@ def _worst(caps_list):
 
 
 def allocate_neighbors(cfg, state_batch, caps: Optional[tuple] = None):
-    """Batched neighbour lists at the worst member's capacities (module docstring); ``None`` for
-    scenes without SPH particles. ``caps`` — ``(K, cell capacity[, Kc, point-list cell
+    """Batched neighbour lists at the worst member's capacities (module docstring); the empty
+    ``SceneNeighbors`` for scenes that need no list. ``caps`` — ``(K, cell capacity[, Kc, point-list cell
     capacity])`` as :func:`capacities` returns — replaces the search for the worst member (each is
     still raised to what a member needs at its start). Returns ``(nbrs batch, caps)``. Host side."""
-    if neighbors.allocate(cfg, member(state_batch, 0)) is None:
-        return None, ()
+    first = neighbors.allocate(cfg, member(state_batch, 0))
+    if not _capacities(first):
+        return first, ()
     states = unstack(state_batch)
     if caps is None:
         caps = _worst([_capacities(neighbors.allocate(cfg, s)) for s in states])
@@ -127,7 +129,7 @@ def allocate_neighbors(cfg, state_batch, caps: Optional[tuple] = None):
 
 
 def capacities(nbrs_batch) -> tuple:
-    """Static capacities of a batched list (``()`` for ``None``)."""
+    """Static capacities of a batched list (``()`` when the scene has none)."""
     return _capacities(nbrs_batch)
 
 
@@ -142,7 +144,7 @@ def prepare(cfg, params, state_batch, params_axis=None):
     capacities (:func:`allocate_neighbors`) and every member's initial rates. Returns
     ``(state batch, nbrs batch)``."""
     nbrs, _ = allocate_neighbors(cfg, state_batch)
-    if nbrs is not None:
+    if _capacities(nbrs):
         state_batch = stack([integrate.align_springs(cfg, s, nb)
                              for s, nb in zip(unstack(state_batch), unstack(nbrs))])
     return _rates(cfg, params, state_batch, nbrs, _hashable_axes(params_axis)), nbrs
@@ -258,7 +260,7 @@ def run_ensemble(cfg, params, state_batch, nbrs=None, *, n_frames: int, steps_pe
         p, s, nb = place(params, state_batch, start_nbrs)
         out_state, out_nbrs, frames = batched_rollout(cfg, p, s, nb, n_frames, steps_per_frame, save_fn, checkpoint,
                                                       params_axis)
-        if start_nbrs is None:
+        if not _capacities(start_nbrs):
             break
         over = np.asarray(neighbors.overflowed(out_nbrs))[:n]
         if not over.any():
@@ -284,7 +286,7 @@ def run_ensemble(cfg, params, state_batch, nbrs=None, *, n_frames: int, steps_pe
 def _members(params, state_batch, nbrs, params_axis):
     n = size(state_batch)
     states = unstack(state_batch, n)
-    lists = unstack(nbrs, n) if nbrs is not None else [None] * n
+    lists = unstack(nbrs, n)  # n copies of the empty SceneNeighbors when the scene has no list
     plist = [_by_axis(params_axis, params, lambda t, i=i: member(t, i), lambda t: t) for i in range(n)]
     return list(zip(plist, states, lists))
 
@@ -292,7 +294,10 @@ def _members(params, state_batch, nbrs, params_axis):
 def run_sequential(cfg, params, state_batch, nbrs=None, *, n_frames: int, steps_per_frame: int,
                    save_fn: Callable = integrate.default_save, params_axis=None, checkpoint: bool = False) -> list:
     """The same members one after another with ``integrate.rollout`` (reference and timing
-    baseline): a list of ``(state, nbrs, frames)``, one per member."""
+    baseline): a list of ``(state, nbrs, frames)``, one per member. ``nbrs``: the batched lists
+    (:func:`allocate_neighbors`); allocated here if ``None``."""
+    if nbrs is None:
+        nbrs, _ = allocate_neighbors(cfg, state_batch)
     return [integrate.rollout(cfg, p, s, nb, n_frames, steps_per_frame, save_fn, checkpoint)
             for p, s, nb in _members(params, state_batch, nbrs, _hashable_axes(params_axis))]
 

@@ -52,7 +52,7 @@ def _run(overrides: dict, T_end: float, frames_per_chunk: int):
     run_info = {"particles": cfg.n_fluid, "total_particles": cfg.n_sph, "steps": n_frames * spf,
                 "dt": float(params.dt), "wall_s": round(res.wall_s, 3), "compile_s": round(res.compile_s, 3),
                 "elapsed_s": round(time.perf_counter() - t0, 3), "recomputed_chunks": res.recomputed_chunks,
-                "K": int(res.nbrs.idx.shape[1])}
+                "K": int(res.nbrs.sph.idx.shape[1])}
     return cfg, params, res, run_info
 
 

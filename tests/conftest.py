@@ -51,14 +51,14 @@ def dam_break_runs(dam_break_small):
            Reusing those capacities reuses the tight run's compiled rollout.
 
     Returns a dict: cfg, params, tight, ample (RunResults), state0 (prepared initial state),
-    nbrs0 (the ample list at t = 0)."""
+    nbrs0 (the ample lists at t = 0), nb_tight (the tight ones); the lists are SceneNeighbors."""
     from jaxsph import integrate, neighbors
 
     cfg, params, state = dam_break_small
     state0, nb_tight = integrate.prepare(cfg, params, state, capacity=1)  # raised to the occupancy
     kw = dict(n_frames=8, steps_per_frame=25, frames_per_chunk=2, progress=False)
     tight = integrate.run(cfg, params, state0, nbrs=nb_tight, **kw)
-    nbrs0 = neighbors.update_sph(cfg, state0.position, tight.nbrs)  # moved > skin/2: rebuilds
+    nbrs0 = tight.nbrs._replace(sph=neighbors.update_sph(cfg, state0.position, tight.nbrs.sph))  # moved > skin/2
     ample = integrate.run(cfg, params, state0, nbrs=nbrs0, **kw)
     return dict(cfg=cfg, params=params, tight=tight, ample=ample, state0=state0, nbrs0=nbrs0, nb_tight=nb_tight)
 

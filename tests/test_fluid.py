@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxsph import diagnostics, integrate
+from jaxsph import diagnostics, integrate, neighbors
 from jaxsph import params as P
 from jaxsph.config import FluidModel, Physics, SceneConfig
 from jaxsph.state import make_state
@@ -67,7 +67,7 @@ def test_momentum_conserved_without_walls(viscosity):
     abs0 = float(jnp.sum(state.mass * jnp.linalg.norm(state.velocity, axis=1)))
 
     final, nbrs, frames = integrate.rollout(cfg, params, state, nbrs, 4, 50, save_momentum)
-    assert int(final.error) == 0 and not bool(nbrs.overflow)
+    assert int(final.error) == 0 and not bool(neighbors.overflowed(nbrs))
     assert int(final.step) == 200
     drift = np.max(np.linalg.norm(np.asarray(frames["momentum"]) - p0, axis=1)) / abs0
     assert drift < 1e-12

@@ -38,7 +38,7 @@ def dam_break_objective(dam_break_runs):
         p = p._replace(gravity=p.gravity.at[1].set(theta[1]))
         final, nb, _ = integrate.rollout(cfg, p, state, nbrs, 1, N_STEPS, _no_frames)
         ke = 0.5 * jnp.sum(final.mass[:nf] * jnp.sum(final.velocity[:nf] ** 2, axis=1))
-        return ke, (nb.rebuilds - nbrs.rebuilds, neighbors.overflowed(nb), final.error)
+        return ke, (nb.sph.rebuilds - nbrs.sph.rebuilds, neighbors.overflowed(nb), final.error)
 
     theta0 = jnp.asarray([MU, float(params.gravity[1])])
     (ke, aux), grad = jax.jit(jax.value_and_grad(objective, has_aux=True))(theta0)

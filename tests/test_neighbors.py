@@ -238,17 +238,17 @@ def test_run_recovers_from_overflow(dam_break_runs):
     (At the first commit the recovery grew K only, and run() recomputed this chunk forever.)"""
     r = dam_break_runs
     tight, ample = r["tight"], r["ample"]
-    k0 = r["nb_tight"].idx.shape[1]
-    assert k0 == neighbors.occupancy(r["nb_tight"].idx)  # tight: K = the initial occupancy
+    k0 = r["nb_tight"].sph.idx.shape[1]
+    assert k0 == neighbors.occupancy(r["nb_tight"].sph.idx)  # tight: K = the initial occupancy
     assert tight.recomputed_chunks >= 1
-    assert tight.nbrs.idx.shape[1] > k0
-    assert tight.nbrs.cells.cell_capacity > r["nb_tight"].cells.cell_capacity  # the candidate buffer grew too
+    assert tight.nbrs.sph.idx.shape[1] > k0
+    assert tight.nbrs.sph.cells.cell_capacity > r["nb_tight"].sph.cells.cell_capacity  # the candidates grew too
     assert ample.recomputed_chunks == 0
-    assert int(r["nbrs0"].rebuilds) == int(tight.nbrs.rebuilds) + 1  # rebuilt at t = 0
-    assert list_pairs(r["nbrs0"].idx, r["cfg"].n_sph) == list_pairs(r["nb_tight"].idx, r["cfg"].n_sph)
+    assert int(r["nbrs0"].sph.rebuilds) == int(tight.nbrs.sph.rebuilds) + 1  # rebuilt at t = 0
+    assert list_pairs(r["nbrs0"].sph.idx, r["cfg"].n_sph) == list_pairs(r["nb_tight"].sph.idx, r["cfg"].n_sph)
     assert int(tight.state.step) == int(ample.state.step) == 200
     assert len(tight.frames["time"]) == 8
-    assert int(ample.nbrs.rebuilds) > int(r["nbrs0"].rebuilds)  # the list was rebuilt along the way
+    assert int(ample.nbrs.sph.rebuilds) > int(r["nbrs0"].sph.rebuilds)  # the list was rebuilt along the way
     assert not bool(neighbors.overflowed(tight.nbrs)) and not bool(neighbors.overflowed(ample.nbrs))
     for field in ("position", "velocity", "density"):
         a, b = np.asarray(getattr(tight.state, field)), np.asarray(getattr(ample.state, field))
@@ -390,3 +390,34 @@ def test_allocate_at_honours_both_capacities():
     caps = neighbors.capacities(neighbors.allocate(cfg, state))
     bigger = tuple(c + 8 for c in caps)
     assert neighbors.capacities(neighbors.allocate_at(cfg, state, bigger)) == bigger
+
+
+def test_allocate_returns_scene_neighbours_for_every_scene(dam_break_small):
+    """neighbors.allocate returns one type, SceneNeighbors(sph, points, dem), each list None when
+    unused: the SPH-only dam break (the SPH–SPH list alone), the coupled sedimentation scene
+    (SPH–SPH and SPH-to-disk lists) and one dry disk (no list at all, which once was None)."""
+    from jaxsph.config import DemModel
+    from jaxsph.scenes import sedimentation
+    from jaxsph.state import make_dem_state, make_state
+
+    cfg, _, state = dam_break_small
+    nbrs = neighbors.allocate(cfg, state)
+    assert isinstance(nbrs, neighbors.SceneNeighbors)
+    assert isinstance(nbrs.sph, neighbors.SphNeighbors) and nbrs.points is None and nbrs.dem is None
+    assert neighbors.sph_part(nbrs) is nbrs.sph
+    assert neighbors.capacities(nbrs) == (nbrs.sph.idx.shape[1], nbrs.sph.cells.cell_capacity)
+
+    cfg, _, state = sedimentation.build(dx=2.0e-3, dtype="float64")
+    nbrs = neighbors.allocate(cfg, state)
+    assert isinstance(nbrs, neighbors.SceneNeighbors)
+    assert isinstance(nbrs.sph, neighbors.SphNeighbors) and isinstance(nbrs.points, neighbors.PointNeighbors)
+    assert nbrs.dem is None and not bool(neighbors.overflowed(nbrs))
+
+    dry = SceneConfig(name="dry", n_fluid=0, n_wall=0, dx=0.01, h=0.01, box=(1.0, 1.0), n_points=1,
+                      physics=Physics(fluid=None, walls=None, dem=DemModel()), dtype="float64")
+    disk = make_dem_state(np.array([[0.5, 0.5]]), 0.01, 2500.0, dtype="float64")
+    state = make_state(np.zeros((0, 2)), 0.0, np.zeros(0), np.zeros(0), dtype="float64", dem=disk)
+    nbrs = neighbors.allocate(dry, state)
+    assert nbrs == neighbors.SceneNeighbors(None, None, None)
+    assert neighbors.capacities(nbrs) == () and not bool(neighbors.overflowed(nbrs))
+    assert neighbors.update(dry, state.position, disk.position, nbrs) == nbrs

@@ -60,8 +60,10 @@ class DemNeighbors(NamedTuple):
 
 
 class SceneNeighbors(NamedTuple):
-    """The lists of a scene with DEM: SPH–SPH at 2h, SPH-to-disk at 2h_c (coupling) and
-    disk–disk (pair contacts); each ``None`` when the scene has no use for it."""
+    """The lists of a scene, one value whatever the scene (what ``allocate`` returns and the step
+    carries): SPH–SPH at 2h, SPH-to-disk at 2h_c (coupling, solid–abrasive contact) and disk–disk
+    (pair contacts); each ``None`` when the scene has no use for it (all three for e.g. one dry
+    disk)."""
 
     sph: Optional[SphNeighbors]
     points: Optional[PointNeighbors]

@@ -13,9 +13,8 @@ from .sph import allocate_sph, reallocate_sph, update_sph
 
 
 def overflowed(nbrs) -> jnp.ndarray:
-    """True if a list (or its cell list) ran out of capacity since allocation."""
-    if nbrs is None:
-        return jnp.zeros((), bool)
+    """True if a list (or its cell list) ran out of capacity since allocation: any list of a
+    :class:`SceneNeighbors`, or one list."""
     if isinstance(nbrs, SceneNeighbors):
         flags = [x.overflow for x in nbrs if x is not None]
         return functools.reduce(jnp.logical_or, flags, jnp.zeros((), bool))
@@ -26,22 +25,17 @@ def _dem_position(state):
     return state.dem.position
 
 
-def _bundled(cfg) -> bool:
-    return cfg.physics.coupling is not None or cfg.dem_pair_contacts or cfg.dem_solid_contact
-
-
 def _needs_points(cfg) -> bool:
     """The SPH-to-disk search at 2 h_c: porosity coupling or solid–abrasive contact."""
     return cfg.physics.coupling is not None or cfg.dem_solid_contact
 
 
-def allocate(cfg, state, capacity: int | None = None):
-    """The neighbour lists ``cfg`` needs, built on the host: a :class:`SphNeighbors` for SPH-only
-    scenes, a :class:`SceneNeighbors` when disks couple to the fluid or touch each other, ``None``
-    when the scene needs no list (e.g. one disk without fluid)."""
+def allocate(cfg, state, capacity: int | None = None) -> SceneNeighbors:
+    """The neighbour lists ``cfg`` needs, built on the host, as one :class:`SceneNeighbors`: the
+    SPH–SPH list when the scene has SPH particles (``capacity``: its K), the SPH-to-disk list when
+    disks couple to the fluid or touch a solid, the DEM–DEM list with pair contacts; the others
+    ``None`` (all three for e.g. one disk without fluid)."""
     sph = allocate_sph(cfg, state.position, capacity) if cfg.n_sph else None
-    if not _bundled(cfg):
-        return sph
     pts = allocate_points(cfg, state.position, _dem_position(state)) if _needs_points(cfg) else None
     dem = allocate_dem(cfg, _dem_position(state)) if cfg.dem_pair_contacts else None
     return SceneNeighbors(sph, pts, dem)
@@ -49,14 +43,12 @@ def allocate(cfg, state, capacity: int | None = None):
 
 def capacities(nbrs) -> tuple:
     """(K, cell capacity) of each list present, in the order sph, points, dem."""
-    if nbrs is None:
-        return ()
     if isinstance(nbrs, SceneNeighbors):
         return sum((capacities(x) for x in nbrs if x is not None), ())
     return (int(nbrs.idx.shape[-1]), int(nbrs.cells.cell_capacity))
 
 
-def allocate_at(cfg, state, caps: tuple):
+def allocate_at(cfg, state, caps: tuple) -> SceneNeighbors:
     """Like :func:`allocate` with the capacities ``caps`` (as :func:`capacities` returns them; each
     raised to what ``state`` needs)."""
     caps = list(caps)
@@ -65,35 +57,28 @@ def allocate_at(cfg, state, caps: tuple):
         return dict(capacity=caps.pop(0), cell_capacity=caps.pop(0))
 
     sph = allocate_sph(cfg, state.position, **caps_kw()) if cfg.n_sph else None
-    if not _bundled(cfg):
-        return sph
     pts = allocate_points(cfg, state.position, _dem_position(state), **caps_kw()) if _needs_points(cfg) else None
     dem = allocate_dem(cfg, _dem_position(state), **caps_kw()) if cfg.dem_pair_contacts else None
     return SceneNeighbors(sph, pts, dem)
 
 
-def update(cfg, position, dem_position, nbrs, axis_name=None):
-    """Jit-safe Verlet update of whatever ``allocate`` returned (``axis_name``: the vmap axis of an
-    ensemble, see :func:`_across_members`)."""
-    if nbrs is None:
-        return None
-    if isinstance(nbrs, SceneNeighbors):
-        return SceneNeighbors(
-            None if nbrs.sph is None else update_sph(cfg, position, nbrs.sph, axis_name),
-            None if nbrs.points is None else update_points(cfg, position, dem_position, nbrs.points, axis_name),
-            None if nbrs.dem is None else update_dem(cfg, dem_position, nbrs.dem, axis_name))
-    return update_sph(cfg, position, nbrs, axis_name)
+def update(cfg, position, dem_position, nbrs: SceneNeighbors, axis_name=None) -> SceneNeighbors:
+    """Jit-safe Verlet update of every list ``allocate`` built (``axis_name``: the vmap axis of an
+    ensemble, see :func:`.stale._across_members`)."""
+    return SceneNeighbors(
+        None if nbrs.sph is None else update_sph(cfg, position, nbrs.sph, axis_name),
+        None if nbrs.points is None else update_points(cfg, position, dem_position, nbrs.points, axis_name),
+        None if nbrs.dem is None else update_dem(cfg, dem_position, nbrs.dem, axis_name))
 
 
-def sph_part(nbrs):
-    return nbrs.sph if isinstance(nbrs, SceneNeighbors) else nbrs
+def sph_part(nbrs: SceneNeighbors):
+    """The SPH–SPH list of a scene's lists (``None`` without SPH particles)."""
+    return nbrs.sph
 
 
-def reallocate(cfg, nbrs, state, seen_states):
+def reallocate(cfg, nbrs: SceneNeighbors, state, seen_states) -> SceneNeighbors:
     """Grow whichever list overflowed so it covers every state in ``seen_states``; every list is
     rebuilt at ``state`` (the others at their current capacities)."""
-    if not isinstance(nbrs, SceneNeighbors):
-        return reallocate_sph(cfg, nbrs, state.position, [s.position for s in seen_states])
     sph, pts, dem = nbrs
     if sph is not None:
         sph = (reallocate_sph(cfg, sph, state.position, [s.position for s in seen_states]) if bool(sph.overflow)
@@ -112,8 +97,6 @@ def reallocate(cfg, nbrs, state, seen_states):
 
 def capacity_key(nbrs) -> tuple:
     """Static shapes of the lists (a new key means a recompile)."""
-    if nbrs is None:
-        return ()
     if isinstance(nbrs, SceneNeighbors):
         return sum((capacity_key(x) for x in nbrs if x is not None), ())
     return (nbrs.idx.shape, nbrs.cells.cell_capacity)
