@@ -266,10 +266,13 @@ def run_ensemble(cfg, params, state_batch, nbrs=None, *, n_frames: int, steps_pe
         if not over.any():
             break
         recomputed += 1
-        if recomputed > MAX_RECOMPUTES:
-            raise integrate.SimulationError(f"{cfg.name}: ensemble neighbour lists still overflowing after "
-                                            f"{MAX_RECOMPUTES} reallocations (members {np.flatnonzero(over).tolist()})")
         starts, ends, lists = unstack(state_batch, n), unstack(_take(out_state, n), n), unstack(_take(out_nbrs, n), n)
+        if recomputed > MAX_RECOMPUTES:
+            i = int(np.flatnonzero(over)[0])
+            raise integrate.SimulationError(
+                f"{cfg.name}: ensemble neighbour lists still overflowing after {MAX_RECOMPUTES} reallocations "
+                f"(members {np.flatnonzero(over).tolist()}); member {i}: "
+                + neighbors.describe_overflow(cfg, lists[i], [starts[i], ends[i]]))
         caps = _worst([_capacities(neighbors.reallocate(cfg, nb_i, s0, [s0, s1]))
                        for nb_i, s0, s1 in zip(lists, starts, ends)])
         start_nbrs, _ = allocate_neighbors(cfg, state_batch, caps)

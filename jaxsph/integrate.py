@@ -22,6 +22,7 @@ recompute, NaN/escape decoding, HDF5 writes. It never syncs per step.
 from __future__ import annotations
 
 import functools
+import logging
 import math
 import time as _time
 from typing import Callable, NamedTuple
@@ -34,6 +35,8 @@ from . import boundaries, dem, diagnostics, neighbors, rigid, solid
 from . import params as P
 from .physics import make_rhs, row_mesh
 from .state import ERR_ESCAPED, ERR_NAN, State, from_arrays, to_arrays
+
+_log = logging.getLogger(__name__)
 
 # ---- stability bounds -----------------------------------------------------------
 
@@ -631,8 +634,11 @@ def run(cfg, params, state, *, n_frames: int, steps_per_frame: int, frames_per_c
             recomputed += 1
             if recomputed > MAX_RECOMPUTES:
                 raise SimulationError(f"{cfg.name}: neighbour list still overflowing after {MAX_RECOMPUTES} "
-                                      f"reallocations (capacities {neighbors.capacity_key(start_nbrs)}) at step "
-                                      f"{int(start_state.step)}")
+                                      f"reallocations at step {int(start_state.step)}: "
+                                      f"{neighbors.describe_overflow(cfg, new_nbrs, [start_state, new_state])}")
+            if _log.isEnabledFor(logging.INFO):
+                _log.info("%s: recomputing the chunk from step %d: %s", cfg.name, int(start_state.step),
+                          neighbors.describe_overflow(cfg, new_nbrs, [start_state, new_state]))
             nbrs = neighbors.reallocate(cfg, new_nbrs, start_state, [start_state, new_state])
             state = start_state
             if cfg.dem_pair_contacts:  # carry the contact history onto the new list's slots

@@ -224,6 +224,10 @@ def test_overflow_flag_when_block_compresses(compressing_block):
     out = _jit_update(cfg)(jnp.asarray(compressed), nbrs)
     assert bool(neighbors.overflowed(out))
     assert not bool(out.cells.did_buffer_overflow)  # it is the row capacity that ran out
+    assert int(out.overflow) == neighbors.SPH_ROWS  # the overflow code names it too
+    # decoded on the host, the need computed at the list's last build (the compressed block)
+    assert neighbors.describe_overflow(cfg, out) == f"SPH–SPH list: a row needs {need} neighbours, capacity K = 30"
+    assert neighbors.describe_overflow(cfg, nbrs) == ""
 
 
 # ---- host driver recovery ------------------------------------------------------------
@@ -325,7 +329,10 @@ def test_wall_row_overflow_is_flagged_and_recovered(dam_break_small):
     over = jax.jit(functools.partial(neighbors.update_sph, cfg))(
         jnp.asarray(crowd), nbrs._replace(reference=nbrs.reference + 1.0))
     assert max(np.bincount([i for i, _ in brute_wall_pairs(crowd, cfg)])) <= k  # the rows fit in K
-    assert bool(neighbors.overflowed(over))
+    assert bool(neighbors.overflowed(over)) and int(over.overflow) & neighbors.SPH_WALL_ROWS
+    wall_need = max(np.bincount([i for i, _ in brute_wall_pairs(crowd, cfg) if a <= i < b]))
+    assert (f"SPH–SPH list: a dynamic-wall row needs {wall_need} non-wall neighbours, capacity "
+            f"wall_capacity(K) = {neighbors.wall_capacity(k)} (K = {k})") in neighbors.describe_overflow(cfg, over)
     fresh = neighbors.reallocate_sph(cfg, over, jnp.asarray(crowd), [pos, crowd])
     assert not bool(neighbors.overflowed(fresh))
     assert neighbors.wall_capacity(fresh.idx.shape[1]) >= count
@@ -421,3 +428,81 @@ def test_allocate_returns_scene_neighbours_for_every_scene(dam_break_small):
     assert nbrs == neighbors.SceneNeighbors(None, None, None)
     assert neighbors.capacities(nbrs) == () and not bool(neighbors.overflowed(nbrs))
     assert neighbors.update(dry, state.position, disk.position, nbrs) == nbrs
+
+
+# ---- overflow codes and their messages ------------------------------------------------------
+
+def test_point_and_dem_overflow_codes_name_the_list_need_and_capacity(jittered):
+    """Points allocated far from the fluid (Kc = 1) and then moved into it overflow the
+    SPH-to-points rows; disks allocated apart (K = 1) and then piled into one cell overflow the
+    DEM–DEM rows and cells. Each list's code holds its own bits (OR-ed over a scene), and
+    describe_overflow names the list, the need (brute force) and the capacity."""
+    from jaxsph.config import DemModel
+    from jaxsph.neighbors import cells as C, dem as D
+
+    cfg, pos, _ = jittered
+    rng = np.random.default_rng(2)
+    far = 1.2 + rng.uniform(0.0, 0.2, (6, 2))  # no SPH particle within reach
+    pn = neighbors.allocate_points(cfg, jnp.asarray(pos), jnp.asarray(far), capacity=1)
+    assert pn.idx.shape[1] == 1 and int(pn.overflow) == 0
+    inside = 0.5 + rng.uniform(-0.05, 0.05, (6, 2))
+    moved = jax.jit(functools.partial(neighbors.update_points, cfg))(jnp.asarray(pos), jnp.asarray(inside), pn)
+    assert int(moved.overflow) == neighbors.POINT_ROWS
+    need = max(np.bincount([m for m, _ in brute_point_pairs(inside, pos, 2 * H_C + cfg.verlet_skin)]))
+    assert neighbors.describe_overflow(cfg, moved) == (
+        f"SPH-to-points list: a point needs {need} SPH neighbours, capacity Kc = 1")
+
+    dem_cfg = SceneConfig(name="disks", n_fluid=0, n_wall=0, dx=0.01, h=0.01, box=(1.0, 1.0), n_points=12,
+                          physics=Physics(fluid=None, walls=None, dem=DemModel(pair_cutoff=0.03)), dtype="float64")
+    apart = lattice(4, 0.2, 0.1)[:12]
+    dn = neighbors.allocate_dem(dem_cfg, jnp.asarray(apart), capacity=1)
+    assert dn.idx.shape[1] == 1 and int(dn.overflow) == 0
+    piled = 0.5 + rng.uniform(-0.01, 0.01, (12, 2))
+    over = jax.jit(functools.partial(neighbors.update_dem, dem_cfg))(jnp.asarray(piled), dn)
+    assert int(over.overflow) == neighbors.DEM_ROWS | neighbors.DEM_CELLS
+    scene = neighbors.SceneNeighbors(None, moved, over)
+    assert int(neighbors.overflow_code(scene)) == neighbors.POINT_ROWS | neighbors.DEM_ROWS | neighbors.DEM_CELLS
+    k_need = max(np.bincount([i for i, _ in brute_pairs(piled, dem_cfg.dem_cutoff)]))
+    cell_need = C._cell_occupancy(D._dem_search(dem_cfg), jnp.asarray(piled))
+    assert neighbors.describe_overflow(dem_cfg, over) == (
+        f"DEM–DEM list: a disk needs {k_need} neighbours, capacity K = 1; "
+        f"DEM–DEM list: a cell needs {cell_need} disk slots, cell capacity = {dn.cells.cell_capacity}")
+
+
+def test_allocate_at_too_few_candidate_slots_is_named(dam_break_small):
+    """A scene's lists allocated at a candidate capacity below the need (allocate_at with a
+    capacities tuple) carry the SPH_CELLS bit from the start, and describe_overflow says how many
+    candidate slots a particle needs."""
+    from jaxsph.neighbors import strips
+
+    cfg, _, state = dam_break_small
+    k, _ = neighbors.capacities(neighbors.allocate(cfg, state))
+    nbrs = neighbors.allocate_at(cfg, state, (k, 10))
+    assert neighbors.capacities(nbrs) == (k, 10) and int(neighbors.overflow_code(nbrs)) == neighbors.SPH_CELLS
+    need = strips._sph_candidates(strips._sph_grid(cfg), state.position)
+    assert neighbors.describe_overflow(cfg, nbrs, [state]) == (
+        f"SPH–SPH list: a particle needs {need} candidate slots, candidate capacity = 10")
+
+
+def test_run_names_the_overflow_it_cannot_fix(dam_break_runs, monkeypatch, caplog):
+    """integrate.run logs each recomputation with the decoded overflow, and when it may recompute
+    no more (MAX_RECOMPUTES = 0 here) its SimulationError names the list, the need and the
+    capacity (the tight dam-break list: K = the initial occupancy, rows overflow first). Both runs
+    reuse the compiled rollouts of dam_break_runs."""
+    import logging
+
+    from jaxsph import integrate
+
+    r = dam_break_runs
+    k0 = r["nb_tight"].sph.idx.shape[1]
+    kw = dict(n_frames=8, steps_per_frame=25, frames_per_chunk=2, progress=False)
+    with caplog.at_level(logging.INFO, logger="jaxsph.integrate"):
+        again = integrate.run(r["cfg"], r["params"], r["state0"], nbrs=r["nb_tight"], **kw)
+    assert again.recomputed_chunks == r["tight"].recomputed_chunks
+    logged = [m for m in caplog.messages if "recomputing the chunk" in m]
+    assert len(logged) == again.recomputed_chunks and "SPH–SPH list: a row needs" in logged[0]
+    assert f"capacity K = {k0}" in logged[0]
+    monkeypatch.setattr(integrate, "MAX_RECOMPUTES", 0)
+    with pytest.raises(integrate.SimulationError, match=rf"still overflowing .*: SPH–SPH list: a row needs \d+ "
+                                                        rf"neighbours, capacity K = {k0}"):
+        integrate.run(r["cfg"], r["params"], r["state0"], nbrs=r["nb_tight"], **kw)

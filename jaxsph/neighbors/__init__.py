@@ -17,9 +17,12 @@ A scene carries one :class:`SceneNeighbors` ``(sph, points, dem)``, each list ``
 unused (:mod:`.scene`: allocate, update, reallocate, capacities).
 
 Overflow (more neighbours than the capacity K, or more candidates than a cell
-buffer holds) never drops a pair silently: it sets a flag that the host checks once
-per scan chunk (:func:`overflowed`), and the driver recomputes the chunk with more capacity
-(:mod:`.capacity`: the headroom and growth rules).
+buffer holds) never drops a pair silently: it sets a bit of the list's int32 overflow code
+(one bit per list and capacity: ``SPH_ROWS``, ``SPH_WALL_ROWS``, ``SPH_CELLS``, ``POINT_ROWS``,
+``POINT_CELLS``, ``DEM_ROWS``, ``DEM_CELLS``) that the host checks once per scan chunk
+(:func:`overflowed`), and the driver recomputes the chunk with more capacity (:mod:`.capacity`:
+the headroom and growth rules); :func:`describe_overflow` names the list, the need and the
+capacity.
 
 Layout choice (measured on a 2-core CPU, see docs/design.md §4): Dense [N, K]
 with every scalar field gathered into its own [N, K] array. The gathers live
@@ -29,22 +32,24 @@ Modules: ``compact`` (row compaction shared by every search), ``cells`` (the jax
 query; the only importer of ``jax_md.partition``), ``strips`` (the SPH–SPH strip builder and the
 wall-skin split), ``jax_md_sph`` (the alternative SPH–SPH builder), ``sph`` (the SPH–SPH entry
 points), ``points``, ``dem``, ``stale`` (when a list must be rebuilt), ``capacity``, ``lists``
-(the list types), ``scene``.
+(the list types and overflow bits), ``overflow`` (overflowed, describe_overflow), ``scene``.
 """
 from .capacity import CELL_HEADROOM, K_MULTIPLE, occupancy, wall_capacity
 from .dem import allocate_dem, reallocate_dem, update_dem
-from .lists import DemNeighbors, PointNeighbors, SceneNeighbors, SphNeighbors
+from .lists import (DEM_CELLS, DEM_ROWS, POINT_CELLS, POINT_ROWS, SPH_CELLS, SPH_ROWS, SPH_WALL_ROWS, DemNeighbors,
+                    PointNeighbors, SceneNeighbors, SphNeighbors)
 from .points import allocate_points, reallocate_points, update_points
-from .scene import (allocate, allocate_at, capacities, capacity_key, overflowed, reallocate, sph_part,
-                    update)
+from .overflow import describe_overflow, overflow_code, overflowed
+from .scene import allocate, allocate_at, capacities, capacity_key, reallocate, sph_part, update
 from .sph import allocate_sph, reallocate_sph, update_sph
 from .strips import STRIP_REACH, StripCells
 
 __all__ = [
     "CELL_HEADROOM", "K_MULTIPLE", "STRIP_REACH",
+    "SPH_ROWS", "SPH_WALL_ROWS", "SPH_CELLS", "POINT_ROWS", "POINT_CELLS", "DEM_ROWS", "DEM_CELLS",
     "DemNeighbors", "PointNeighbors", "SceneNeighbors", "SphNeighbors", "StripCells",
     "allocate", "allocate_at", "allocate_dem", "allocate_points", "allocate_sph", "capacities",
-    "capacity_key", "occupancy", "overflowed", "reallocate", "reallocate_dem", "reallocate_points",
-    "reallocate_sph", "sph_part", "update", "update_dem", "update_points", "update_sph",
-    "wall_capacity",
+    "capacity_key", "describe_overflow", "occupancy", "overflow_code", "overflowed", "reallocate",
+    "reallocate_dem", "reallocate_points", "reallocate_sph", "sph_part", "update", "update_dem",
+    "update_points", "update_sph", "wall_capacity",
 ]

@@ -102,15 +102,23 @@ def _allocate_cells(search: _CellSearch, position, cell_capacity: int | None):
     return cells
 
 
+def _self_list_need_at(cfg, search: _CellSearch, cell_capacity: int, position) -> tuple:
+    """What a self-list on jax-md's cell list needs at ``position`` (host side): ``(rows, cells,
+    idx_all)``, the largest neighbour count of a row, the largest particle count of a cell, and the
+    list of every pair (``[M, 3^d × cell capacity]``, cells of at least ``cell_capacity``)."""
+    pos = jnp.asarray(position)
+    cell_occ = _cell_occupancy(search, pos)
+    cells = _allocate_cells(search, pos, max(cell_capacity, cell_occ))
+    idx_all, count = _build(search, cells, pos, pos, _max_candidates(cfg, cells), exclude_self=True)
+    return int(jnp.max(count)), cell_occ, idx_all
+
+
 def _self_list_needs(cfg, search: _CellSearch, nbrs, seen_positions) -> tuple:
     """(K, cell capacity) a self-list on jax-md's cell list needs for every configuration in
     ``seen_positions``, at least one more than ``nbrs`` has (host side; reallocation after overflow)."""
     need_k, need_cell = nbrs.idx.shape[1] + 1, nbrs.cells.cell_capacity + 1
     for pos in seen_positions:
-        pos = jnp.asarray(pos)
-        cell_occ = _cell_occupancy(search, pos)
-        cells = _allocate_cells(search, pos, max(nbrs.cells.cell_capacity, cell_occ))
-        _, count = _build(search, cells, pos, pos, _max_candidates(cfg, cells), exclude_self=True)
-        need_k = max(need_k, int(jnp.max(count)))
+        rows, cell_occ, _ = _self_list_need_at(cfg, search, nbrs.cells.cell_capacity, pos)
+        need_k = max(need_k, rows)
         need_cell = max(need_cell, cell_occ)
     return need_k, need_cell

@@ -8,7 +8,7 @@ import jax.numpy as jnp
 
 from .capacity import DEM_GROWTH, DEM_HEADROOM
 from .cells import _CellSearch, _allocate_cells, _build, _cell_search, _max_candidates, _self_list_needs
-from .lists import DemNeighbors
+from .lists import DEM_CELLS, DEM_ROWS, DemNeighbors, _flag
 from .stale import _across_members
 
 
@@ -29,7 +29,7 @@ def allocate_dem(cfg, position, capacity: int | None = None, cell_capacity: int 
         capacity = int(math.ceil(headroom * occ)) + 4
     capacity = max(int(capacity), occ, 1)
     idx, _ = _build(search, cells, position, position, capacity, exclude_self=True)
-    return DemNeighbors(idx, cells, position, jnp.asarray(cells.did_buffer_overflow))
+    return DemNeighbors(idx, cells, position, _flag(cells.did_buffer_overflow, DEM_CELLS))
 
 
 def update_dem(cfg, position, nbrs: DemNeighbors, axis_name=None) -> DemNeighbors:
@@ -40,7 +40,9 @@ def update_dem(cfg, position, nbrs: DemNeighbors, axis_name=None) -> DemNeighbor
     def rebuild(_):
         cells = search.cell_fns.update(position, nbrs.cells)
         idx, count = _build(search, cells, position, position, capacity, exclude_self=True)
-        return DemNeighbors(idx, cells, position, nbrs.overflow | cells.did_buffer_overflow | jnp.any(count > capacity))
+        overflow = (nbrs.overflow | _flag(cells.did_buffer_overflow, DEM_CELLS)
+                    | _flag(jnp.any(count > capacity), DEM_ROWS))
+        return DemNeighbors(idx, cells, position, overflow)
 
     moved2 = _across_members(jnp.max(jnp.sum((position - nbrs.reference) ** 2, axis=1)), axis_name)
     return jax.lax.cond(moved2 > (0.5 * search.skin) ** 2, rebuild, lambda _: nbrs, None)

@@ -9,8 +9,9 @@ import jax.numpy as jnp
 
 from ..kernels import SUPPORT
 from .capacity import GROWTH, SPH_HEADROOM, _round_up
-from .cells import _CellSearch, _allocate_cells, _build, _cell_search, _max_candidates, _self_list_needs
-from .lists import SphNeighbors
+from .cells import (_CellSearch, _allocate_cells, _build, _cell_search, _max_candidates, _self_list_need_at,
+                    _self_list_needs)
+from .lists import SPH_CELLS, SPH_ROWS, SPH_WALL_ROWS, SphNeighbors, _flag
 from .stale import _sph_list_stale
 from .strips import _wall_need, _wall_range, _wall_overflow, _walls_moving_only, _walls_moving_only_jit
 
@@ -29,7 +30,7 @@ def _allocate_sph_jax_md(cfg, position, capacity=None, headroom=SPH_HEADROOM, ce
     capacity = max(int(capacity), occ, _wall_need(cfg, idx_all), 1)
     idx, _ = _build(search, cells, position, position, capacity, exclude_self=True)
     idx, _ = _walls_moving_only_jit(cfg, idx)
-    return SphNeighbors(idx, cells, position, jnp.asarray(cells.did_buffer_overflow), jnp.zeros((), jnp.int32))
+    return SphNeighbors(idx, cells, position, _flag(cells.did_buffer_overflow, SPH_CELLS), jnp.zeros((), jnp.int32))
 
 
 def _reallocate_sph_jax_md(cfg, nbrs, position, seen_positions, growth=GROWTH) -> SphNeighbors:
@@ -44,6 +45,16 @@ def _reallocate_sph_jax_md(cfg, nbrs, position, seen_positions, growth=GROWTH) -
                                 cell_capacity=int(math.ceil(growth * need_cell)))
 
 
+def _jax_md_needs(cfg, cell_capacity: int, position) -> tuple:
+    """What the jax-md SPH–SPH list needs at ``position`` (host side): ``(rows, wall_rows, cells)``,
+    the largest neighbour count of a row, of a wall row (non-wall neighbours; 0 without walls), and
+    the largest particle count of a cell."""
+    rows, cell_occ, idx_all = _self_list_need_at(cfg, _sph_search(cfg), cell_capacity, position)
+    _, wall_count = _walls_moving_only_jit(cfg, idx_all)
+    wall_rows = int(jnp.max(wall_count)) if wall_count is not None and wall_count.shape[0] else 0
+    return rows, wall_rows, cell_occ
+
+
 def _update_sph_jax_md(cfg, position, nbrs, axis_name=None) -> SphNeighbors:
     search = _sph_search(cfg)
     capacity = nbrs.idx.shape[1]
@@ -52,8 +63,9 @@ def _update_sph_jax_md(cfg, position, nbrs, axis_name=None) -> SphNeighbors:
         cells = search.cell_fns.update(position, nbrs.cells)
         idx, count = _build(search, cells, position, position, capacity, exclude_self=True)
         idx, wall_count = _walls_moving_only(cfg, idx)
-        overflow = (nbrs.overflow | cells.did_buffer_overflow | jnp.any(count > capacity)
-                    | _wall_overflow(cfg, wall_count, capacity))
+        overflow = (nbrs.overflow | _flag(cells.did_buffer_overflow, SPH_CELLS)
+                    | _flag(jnp.any(count > capacity), SPH_ROWS)
+                    | _flag(_wall_overflow(cfg, wall_count, capacity), SPH_WALL_ROWS))
         return SphNeighbors(idx, cells, position, overflow, nbrs.rebuilds + 1)
 
     # one radius for every pair: the wall pairs' skin is the one skin

@@ -7,6 +7,24 @@ from typing import NamedTuple, Optional
 
 import jax.numpy as jnp
 
+# ---- overflow codes --------------------------------------------------------------------
+# Each list carries an int32 ``overflow`` code: 0 while every build since allocation fitted, else a
+# bit per capacity that ran out. The bits are distinct across the lists, so the codes of a scene's
+# lists OR into one code that still names each (``overflow.overflow_code``; decoded on the host by
+# ``overflow.describe_overflow``).
+SPH_ROWS = 1 << 0  # SPH–SPH: a (non-wall) row has more neighbours than K
+SPH_WALL_ROWS = 1 << 1  # SPH–SPH: a dynamic-wall row has more non-wall neighbours than wall_capacity(K)
+SPH_CELLS = 1 << 2  # SPH–SPH: more candidates than the strips' candidate capacity (jax-md: a full cell)
+POINT_ROWS = 1 << 3  # SPH-to-points: a point has more SPH neighbours than Kc
+POINT_CELLS = 1 << 4  # SPH-to-points: a cell of the SPH particles' cell list is full
+DEM_ROWS = 1 << 5  # DEM–DEM: a disk has more neighbours than K
+DEM_CELLS = 1 << 6  # DEM–DEM: a cell of the disks' cell list is full
+
+
+def _flag(condition, bit: int):
+    """[] int32: ``bit`` where ``condition`` ([] bool) holds, else 0."""
+    return jnp.where(condition, jnp.int32(bit), jnp.int32(0)).astype(jnp.int32)
+
 
 class SphNeighbors(NamedTuple):
     """SPH–SPH Dense list at radius 2h + skin.
@@ -15,7 +33,8 @@ class SphNeighbors(NamedTuple):
                only their non-wall neighbours, in the first ``wall_capacity(K)`` slots
     cells      :class:`StripCells`: the candidate capacity of the builds and their overflow bit
     reference  [N, d] positions at the last build (Verlet criterion)
-    overflow   []     bool: some row or cell ran out of capacity since allocation
+    overflow   []     int32 code: SPH_ROWS | SPH_WALL_ROWS | SPH_CELLS, the capacities that ran
+                      out since allocation (0: none)
     rebuilds   []     int32: how many times the list was rebuilt since allocation
     """
 
@@ -33,7 +52,7 @@ class PointNeighbors(NamedTuple):
     cells          jax-md CellList of the SPH positions (cell size >= 2h_c + skin)
     ref_sph        [N, d]  SPH positions at the last build
     ref_points     [M, d]  point positions at the last build
-    overflow       []      bool, a row or a cell ran out of capacity since allocation
+    overflow       []      int32 code: POINT_ROWS | POINT_CELLS, what ran out since allocation
     """
 
     idx: jnp.ndarray
@@ -50,7 +69,7 @@ class DemNeighbors(NamedTuple):
                ``state.dem.pair_spring [M, K]`` is aligned with these slots (``dem.realign_springs``).
     cells      jax-md CellList of the disk positions at the last build
     reference  [M, 2] disk positions at the last build
-    overflow   []     bool
+    overflow   []     int32 code: DEM_ROWS | DEM_CELLS, what ran out since allocation
     """
 
     idx: jnp.ndarray

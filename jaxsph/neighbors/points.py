@@ -11,7 +11,7 @@ import jax.numpy as jnp
 from ..kernels import SUPPORT
 from .capacity import GROWTH, POINT_HEADROOM
 from .cells import _CellSearch, _allocate_cells, _build, _cell_occupancy, _cell_search, _max_candidates
-from .lists import PointNeighbors
+from .lists import POINT_CELLS, POINT_ROWS, PointNeighbors, _flag
 from .stale import _across_members
 
 
@@ -35,21 +35,28 @@ def allocate_points(cfg, sph_position, points, capacity: int | None = None, head
         capacity = cfg.point_capacity or int(math.ceil(headroom * occ)) + 2
     capacity = max(int(capacity), occ, 1)
     idx, _ = _build(search, cells, sph_position, points, capacity)
-    return PointNeighbors(idx, cells, sph_position, points, jnp.asarray(cells.did_buffer_overflow))
+    return PointNeighbors(idx, cells, sph_position, points, _flag(cells.did_buffer_overflow, POINT_CELLS))
+
+
+def _point_needs(cfg, cell_capacity: int, sph_position, points) -> tuple:
+    """What the SPH-to-points list needs at (sph_position, points) (host side): ``(rows, cells)``,
+    the largest SPH neighbour count of a point and the largest SPH particle count of a cell."""
+    search = _point_search(cfg)
+    sph, pts = jnp.asarray(sph_position), jnp.asarray(points)
+    cell_occ = _cell_occupancy(search, sph)
+    cells = _allocate_cells(search, sph, max(cell_capacity, cell_occ))
+    _, count = _build(search, cells, sph, pts, _max_candidates(cfg, cells))
+    return int(jnp.max(count)), cell_occ
 
 
 def reallocate_points(cfg, nbrs: PointNeighbors, sph_position, points, seen, growth: float = GROWTH) -> PointNeighbors:
     """After an overflow: a fresh SPH-to-points list at (sph_position, points) whose row and cell
     capacities cover every (sph_position, points) configuration in ``seen`` with ``growth``
     headroom and strictly exceed the ones that overflowed."""
-    search = _point_search(cfg)
     need_k, need_cell = nbrs.idx.shape[1] + 1, nbrs.cells.cell_capacity + 1
     for sph, pts in seen:
-        sph, pts = jnp.asarray(sph), jnp.asarray(pts)
-        cell_occ = _cell_occupancy(search, sph)
-        cells = _allocate_cells(search, sph, max(nbrs.cells.cell_capacity, cell_occ))
-        _, count = _build(search, cells, sph, pts, _max_candidates(cfg, cells))
-        need_k = max(need_k, int(jnp.max(count)))
+        rows, cell_occ = _point_needs(cfg, nbrs.cells.cell_capacity, sph, pts)
+        need_k = max(need_k, rows)
         need_cell = max(need_cell, cell_occ)
     return allocate_points(cfg, sph_position, points, int(math.ceil(growth * need_k)),
                            cell_capacity=int(math.ceil(growth * need_cell)))
@@ -64,7 +71,8 @@ def update_points(cfg, sph_position, points, nbrs: PointNeighbors, axis_name=Non
     def rebuild(_):
         cells = search.cell_fns.update(sph_position, nbrs.cells)
         idx, count = _build(search, cells, sph_position, points, capacity)
-        overflow = nbrs.overflow | cells.did_buffer_overflow | jnp.any(count > capacity)
+        overflow = (nbrs.overflow | _flag(cells.did_buffer_overflow, POINT_CELLS)
+                    | _flag(jnp.any(count > capacity), POINT_ROWS))
         return PointNeighbors(idx, cells, sph_position, points, overflow)
 
     moved2 = jnp.maximum(jnp.max(jnp.sum((sph_position - nbrs.ref_sph) ** 2, axis=1)),

@@ -2,23 +2,10 @@
 overflow (host), and their capacities."""
 from __future__ import annotations
 
-import functools
-
-import jax.numpy as jnp
-
 from .dem import allocate_dem, reallocate_dem, update_dem
 from .lists import SceneNeighbors
 from .points import allocate_points, reallocate_points, update_points
 from .sph import allocate_sph, reallocate_sph, update_sph
-
-
-def overflowed(nbrs) -> jnp.ndarray:
-    """True if a list (or its cell list) ran out of capacity since allocation: any list of a
-    :class:`SceneNeighbors`, or one list."""
-    if isinstance(nbrs, SceneNeighbors):
-        flags = [x.overflow for x in nbrs if x is not None]
-        return functools.reduce(jnp.logical_or, flags, jnp.zeros((), bool))
-    return nbrs.overflow
 
 
 def _dem_position(state):

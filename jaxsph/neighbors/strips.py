@@ -17,7 +17,7 @@ import numpy as np
 from ..kernels import SUPPORT
 from .capacity import CELL_HEADROOM, GROWTH, SPH_HEADROOM, _round_up, _wall_rows_need, wall_capacity
 from .compact import _compact
-from .lists import SphNeighbors
+from .lists import SPH_CELLS, SPH_ROWS, SPH_WALL_ROWS, SphNeighbors, _flag
 from .stale import _sph_list_stale
 
 
@@ -274,9 +274,23 @@ def _strips_need(cfg, count) -> int:
 
 
 def _strips_overflow(cfg, count, capacity: int):
-    """[] bool: some moving row has more than K neighbours or some wall row more than wall_capacity(K)."""
+    """[] int32 overflow code: SPH_ROWS where some moving row has more than K neighbours,
+    SPH_WALL_ROWS where some wall row has more than wall_capacity(K)."""
     moving, walls = _split_counts(cfg, count)
-    return jnp.any(moving > capacity) | _wall_overflow(cfg, walls, capacity)
+    return _flag(jnp.any(moving > capacity), SPH_ROWS) | _flag(_wall_overflow(cfg, walls, capacity), SPH_WALL_ROWS)
+
+
+def _strip_needs(cfg, position) -> tuple:
+    """What a strip list needs at ``position`` (host side): ``(rows, wall_rows, candidates)``, the
+    largest neighbour count of a moving row, of a wall row (non-wall neighbours; 0 without walls)
+    and the largest candidate count of a particle."""
+    grid = _sph_grid(cfg)
+    pos = jnp.asarray(position)
+    cand = _sph_candidates(grid, pos)
+    _, count, _ = _build_sph(grid, pos, max(cand, 1), max(cand, 1))
+    moving, walls = _split_counts(cfg, count)
+    return (int(jnp.max(moving)) if moving.shape[0] else 0,
+            int(jnp.max(walls)) if walls is not None and walls.shape[0] else 0, cand)
 
 
 def _allocate_sph_strips(cfg, position, capacity: int | None = None, headroom: float = SPH_HEADROOM,
@@ -301,20 +315,18 @@ def _allocate_sph_strips(cfg, position, capacity: int | None = None, headroom: f
     capacity = max(int(capacity), _strips_need(cfg, count), 1)
     idx, _, _ = _build_sph(grid, position, capacity, cell_capacity)
     over = jnp.asarray(need > cell_capacity)
-    return SphNeighbors(idx, StripCells(over, cell_capacity), position, over, jnp.zeros((), jnp.int32))
+    return SphNeighbors(idx, StripCells(over, cell_capacity), position, _flag(over, SPH_CELLS),
+                        jnp.zeros((), jnp.int32))
 
 
 def _reallocate_sph_strips(cfg, nbrs: SphNeighbors, position, seen_positions, growth: float = GROWTH) -> SphNeighbors:
     """After an overflow: a fresh list at ``position`` whose neighbour and candidate capacities
     cover every configuration in ``seen_positions`` (e.g. the chunk's start and its overflowed end)
     with ``growth`` headroom, and strictly exceed the capacities that overflowed."""
-    grid = _sph_grid(cfg)
     need_k, need_cell = nbrs.idx.shape[1] + 1, nbrs.cells.cell_capacity + 1
     for pos in seen_positions:
-        pos = jnp.asarray(pos)
-        cand = _sph_candidates(grid, pos)
-        _, count, _ = _build_sph(grid, pos, max(cand, 1), max(cand, 1))
-        need_k = max(need_k, _strips_need(cfg, count))
+        rows, wall_rows, cand = _strip_needs(cfg, pos)
+        need_k = max(need_k, rows, 2 * wall_rows)  # wall rows read wall_capacity(K) = K/2 slots
         need_cell = max(need_cell, cand)
     return _allocate_sph_strips(cfg, position, _round_up(int(math.ceil(growth * need_k))),
                                 cell_capacity=int(math.ceil(growth * need_cell)))
@@ -328,7 +340,7 @@ def _update_sph_strips(cfg, position, nbrs: SphNeighbors, axis_name=None) -> Sph
     def rebuild(_):
         idx, count, candidates = _build_sph(grid, position, capacity, cell_capacity)
         cell_over = jnp.any(candidates > cell_capacity)
-        overflow = nbrs.overflow | cell_over | _strips_overflow(cfg, count, capacity)
+        overflow = nbrs.overflow | _flag(cell_over, SPH_CELLS) | _strips_overflow(cfg, count, capacity)
         return SphNeighbors(idx, StripCells(cell_over, cell_capacity), position, overflow, nbrs.rebuilds + 1)
 
     stale = _sph_list_stale(cfg, position, nbrs.reference, axis_name, static=_wall_range(cfg), wall_skin=grid.wall_skin)
