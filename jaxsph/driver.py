@@ -8,6 +8,7 @@ and advances the progress bar. It never syncs per step. :func:`checkpoint_arrays
 """
 from __future__ import annotations
 
+import logging
 import time as _time
 from typing import Callable, NamedTuple
 
@@ -19,6 +20,8 @@ from . import dem, diagnostics, neighbors
 from .integrate import align_springs, default_save, prepare, rollout
 from .stability import check_dt, check_state
 from .state import State, from_arrays, to_arrays
+
+_log = logging.getLogger(__name__)
 
 
 class SimulationError(RuntimeError):
@@ -135,8 +138,11 @@ def run(cfg, params, state, *, n_frames: int, steps_per_frame: int, frames_per_c
             recomputed += 1
             if recomputed > MAX_RECOMPUTES:
                 raise SimulationError(f"{cfg.name}: neighbour list still overflowing after {MAX_RECOMPUTES} "
-                                      f"reallocations (capacities {neighbors.capacity_key(start_nbrs)}) at step "
-                                      f"{int(start_state.step)}")
+                                      f"reallocations at step {int(start_state.step)}: "
+                                      f"{neighbors.describe_overflow(cfg, new_nbrs, [start_state, new_state])}")
+            if _log.isEnabledFor(logging.INFO):
+                _log.info("%s: recomputing the chunk from step %d: %s", cfg.name, int(start_state.step),
+                          neighbors.describe_overflow(cfg, new_nbrs, [start_state, new_state]))
             nbrs = neighbors.reallocate(cfg, new_nbrs, start_state, [start_state, new_state])
             state = start_state
             if cfg.dem_pair_contacts:  # carry the contact history onto the new list's slots

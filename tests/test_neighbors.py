@@ -169,7 +169,7 @@ def test_verlet_skin_rule(jittered):
 
 
 def test_verlet_relative_moves(jittered):
-    """The list is kept while nearby particles move together (neighbors._sph_list_stale): a
+    """The list is kept while nearby particles move together (neighbors.stale._sph_list_stale): a
     translation of every particle by 2 skin keeps it; for random smooth displacement fields (a
     translation up to 2 skin plus a wave of up to 1.5 skin) a kept list always holds every
     pair within 2h (brute force), and some of them are kept although particles moved > skin/2."""
@@ -224,6 +224,10 @@ def test_overflow_flag_when_block_compresses(compressing_block):
     out = _jit_update(cfg)(jnp.asarray(compressed), nbrs)
     assert bool(neighbors.overflowed(out))
     assert not bool(out.cells.did_buffer_overflow)  # it is the row capacity that ran out
+    assert int(out.overflow) == neighbors.SPH_ROWS  # the overflow code names it too
+    # decoded on the host, the need computed at the list's last build (the compressed block)
+    assert neighbors.describe_overflow(cfg, out) == f"SPH–SPH list: a row needs {need} neighbours, capacity K = 30"
+    assert neighbors.describe_overflow(cfg, nbrs) == ""
 
 
 # ---- host driver recovery ------------------------------------------------------------
@@ -238,17 +242,17 @@ def test_run_recovers_from_overflow(dam_break_runs):
     (At the first commit the recovery grew K only, and run() recomputed this chunk forever.)"""
     r = dam_break_runs
     tight, ample = r["tight"], r["ample"]
-    k0 = r["nb_tight"].idx.shape[1]
-    assert k0 == neighbors.occupancy(r["nb_tight"].idx)  # tight: K = the initial occupancy
+    k0 = r["nb_tight"].sph.idx.shape[1]
+    assert k0 == neighbors.occupancy(r["nb_tight"].sph.idx)  # tight: K = the initial occupancy
     assert tight.recomputed_chunks >= 1
-    assert tight.nbrs.idx.shape[1] > k0
-    assert tight.nbrs.cells.cell_capacity > r["nb_tight"].cells.cell_capacity  # the candidate buffer grew too
+    assert tight.nbrs.sph.idx.shape[1] > k0
+    assert tight.nbrs.sph.cells.cell_capacity > r["nb_tight"].sph.cells.cell_capacity  # the candidates grew too
     assert ample.recomputed_chunks == 0
-    assert int(r["nbrs0"].rebuilds) == int(tight.nbrs.rebuilds) + 1  # rebuilt at t = 0
-    assert list_pairs(r["nbrs0"].idx, r["cfg"].n_sph) == list_pairs(r["nb_tight"].idx, r["cfg"].n_sph)
+    assert int(r["nbrs0"].sph.rebuilds) == int(tight.nbrs.sph.rebuilds) + 1  # rebuilt at t = 0
+    assert list_pairs(r["nbrs0"].sph.idx, r["cfg"].n_sph) == list_pairs(r["nb_tight"].sph.idx, r["cfg"].n_sph)
     assert int(tight.state.step) == int(ample.state.step) == 200
     assert len(tight.frames["time"]) == 8
-    assert int(ample.nbrs.rebuilds) > int(r["nbrs0"].rebuilds)  # the list was rebuilt along the way
+    assert int(ample.nbrs.sph.rebuilds) > int(r["nbrs0"].sph.rebuilds)  # the list was rebuilt along the way
     assert not bool(neighbors.overflowed(tight.nbrs)) and not bool(neighbors.overflowed(ample.nbrs))
     for field in ("position", "velocity", "density"):
         a, b = np.asarray(getattr(tight.state, field)), np.asarray(getattr(ample.state, field))
@@ -325,7 +329,10 @@ def test_wall_row_overflow_is_flagged_and_recovered(dam_break_small):
     over = jax.jit(functools.partial(neighbors.update_sph, cfg))(
         jnp.asarray(crowd), nbrs._replace(reference=nbrs.reference + 1.0))
     assert max(np.bincount([i for i, _ in brute_wall_pairs(crowd, cfg)])) <= k  # the rows fit in K
-    assert bool(neighbors.overflowed(over))
+    assert bool(neighbors.overflowed(over)) and int(over.overflow) & neighbors.SPH_WALL_ROWS
+    wall_need = max(np.bincount([i for i, _ in brute_wall_pairs(crowd, cfg) if a <= i < b]))
+    assert (f"SPH–SPH list: a dynamic-wall row needs {wall_need} non-wall neighbours, capacity "
+            f"wall_capacity(K) = {neighbors.wall_capacity(k)} (K = {k})") in neighbors.describe_overflow(cfg, over)
     fresh = neighbors.reallocate_sph(cfg, over, jnp.asarray(crowd), [pos, crowd])
     assert not bool(neighbors.overflowed(fresh))
     assert neighbors.wall_capacity(fresh.idx.shape[1]) >= count
@@ -334,7 +341,7 @@ def test_wall_row_overflow_is_flagged_and_recovered(dam_break_small):
 
 def test_wall_skin_keeps_the_list_while_fluid_slides_over_walls(dam_break_small):
     """Walls never move, so a pair with a wall particle, listed out to 2h + wall skin, is missed
-    only once the other particle alone has moved by the wall skin (neighbors._sph_list_stale).
+    only once the other particle alone has moved by the wall skin (neighbors.stale._sph_list_stale).
     All fluid sliding by 0.9 wall skin (1.44 skin: the classic and the old relative test would
     rebuild) keeps the list, and it still holds every pair within 2h (brute force); by 1.05 wall
     skin it rebuilds. Random smooth displacement fields of the fluid (translation up to 0.9 wall
@@ -390,3 +397,112 @@ def test_allocate_at_honours_both_capacities():
     caps = neighbors.capacities(neighbors.allocate(cfg, state))
     bigger = tuple(c + 8 for c in caps)
     assert neighbors.capacities(neighbors.allocate_at(cfg, state, bigger)) == bigger
+
+
+def test_allocate_returns_scene_neighbours_for_every_scene(dam_break_small):
+    """neighbors.allocate returns one type, SceneNeighbors(sph, points, dem), each list None when
+    unused: the SPH-only dam break (the SPH–SPH list alone), the coupled sedimentation scene
+    (SPH–SPH and SPH-to-disk lists) and one dry disk (no list at all, which once was None)."""
+    from jaxsph.config import DemModel
+    from jaxsph.scenes import sedimentation
+    from jaxsph.state import make_dem_state, make_state
+
+    cfg, _, state = dam_break_small
+    nbrs = neighbors.allocate(cfg, state)
+    assert isinstance(nbrs, neighbors.SceneNeighbors)
+    assert isinstance(nbrs.sph, neighbors.SphNeighbors) and nbrs.points is None and nbrs.dem is None
+    assert neighbors.sph_part(nbrs) is nbrs.sph
+    assert neighbors.capacities(nbrs) == (nbrs.sph.idx.shape[1], nbrs.sph.cells.cell_capacity)
+
+    cfg, _, state = sedimentation.build(dx=2.0e-3, dtype="float64")
+    nbrs = neighbors.allocate(cfg, state)
+    assert isinstance(nbrs, neighbors.SceneNeighbors)
+    assert isinstance(nbrs.sph, neighbors.SphNeighbors) and isinstance(nbrs.points, neighbors.PointNeighbors)
+    assert nbrs.dem is None and not bool(neighbors.overflowed(nbrs))
+
+    dry = SceneConfig(name="dry", n_fluid=0, n_wall=0, dx=0.01, h=0.01, box=(1.0, 1.0), n_points=1,
+                      physics=Physics(fluid=None, walls=None, dem=DemModel()), dtype="float64")
+    disk = make_dem_state(np.array([[0.5, 0.5]]), 0.01, 2500.0, dtype="float64")
+    state = make_state(np.zeros((0, 2)), 0.0, np.zeros(0), np.zeros(0), dtype="float64", dem=disk)
+    nbrs = neighbors.allocate(dry, state)
+    assert nbrs == neighbors.SceneNeighbors(None, None, None)
+    assert neighbors.capacities(nbrs) == () and not bool(neighbors.overflowed(nbrs))
+    assert neighbors.update(dry, state.position, disk.position, nbrs) == nbrs
+
+
+# ---- overflow codes and their messages ------------------------------------------------------
+
+def test_point_and_dem_overflow_codes_name_the_list_need_and_capacity(jittered):
+    """Points allocated far from the fluid (Kc = 1) and then moved into it overflow the
+    SPH-to-points rows; disks allocated apart (K = 1) and then piled into one cell overflow the
+    DEM–DEM rows and cells. Each list's code holds its own bits (OR-ed over a scene), and
+    describe_overflow names the list, the need (brute force) and the capacity."""
+    from jaxsph.config import DemModel
+    from jaxsph.neighbors import cells as C, dem as D
+
+    cfg, pos, _ = jittered
+    rng = np.random.default_rng(2)
+    far = 1.2 + rng.uniform(0.0, 0.2, (6, 2))  # no SPH particle within reach
+    pn = neighbors.allocate_points(cfg, jnp.asarray(pos), jnp.asarray(far), capacity=1)
+    assert pn.idx.shape[1] == 1 and int(pn.overflow) == 0
+    inside = 0.5 + rng.uniform(-0.05, 0.05, (6, 2))
+    moved = jax.jit(functools.partial(neighbors.update_points, cfg))(jnp.asarray(pos), jnp.asarray(inside), pn)
+    assert int(moved.overflow) == neighbors.POINT_ROWS
+    need = max(np.bincount([m for m, _ in brute_point_pairs(inside, pos, 2 * H_C + cfg.verlet_skin)]))
+    assert neighbors.describe_overflow(cfg, moved) == (
+        f"SPH-to-points list: a point needs {need} SPH neighbours, capacity Kc = 1")
+
+    dem_cfg = SceneConfig(name="disks", n_fluid=0, n_wall=0, dx=0.01, h=0.01, box=(1.0, 1.0), n_points=12,
+                          physics=Physics(fluid=None, walls=None, dem=DemModel(pair_cutoff=0.03)), dtype="float64")
+    apart = lattice(4, 0.2, 0.1)[:12]
+    dn = neighbors.allocate_dem(dem_cfg, jnp.asarray(apart), capacity=1)
+    assert dn.idx.shape[1] == 1 and int(dn.overflow) == 0
+    piled = 0.5 + rng.uniform(-0.01, 0.01, (12, 2))
+    over = jax.jit(functools.partial(neighbors.update_dem, dem_cfg))(jnp.asarray(piled), dn)
+    assert int(over.overflow) == neighbors.DEM_ROWS | neighbors.DEM_CELLS
+    scene = neighbors.SceneNeighbors(None, moved, over)
+    assert int(neighbors.overflow_code(scene)) == neighbors.POINT_ROWS | neighbors.DEM_ROWS | neighbors.DEM_CELLS
+    k_need = max(np.bincount([i for i, _ in brute_pairs(piled, dem_cfg.dem_cutoff)]))
+    cell_need = C._cell_occupancy(D._dem_search(dem_cfg), jnp.asarray(piled))
+    assert neighbors.describe_overflow(dem_cfg, over) == (
+        f"DEM–DEM list: a disk needs {k_need} neighbours, capacity K = 1; "
+        f"DEM–DEM list: a cell needs {cell_need} disk slots, cell capacity = {dn.cells.cell_capacity}")
+
+
+def test_allocate_at_too_few_candidate_slots_is_named(dam_break_small):
+    """A scene's lists allocated at a candidate capacity below the need (allocate_at with a
+    capacities tuple) carry the SPH_CELLS bit from the start, and describe_overflow says how many
+    candidate slots a particle needs."""
+    from jaxsph.neighbors import strips
+
+    cfg, _, state = dam_break_small
+    k, _ = neighbors.capacities(neighbors.allocate(cfg, state))
+    nbrs = neighbors.allocate_at(cfg, state, (k, 10))
+    assert neighbors.capacities(nbrs) == (k, 10) and int(neighbors.overflow_code(nbrs)) == neighbors.SPH_CELLS
+    need = strips._sph_candidates(strips._sph_grid(cfg), state.position)
+    assert neighbors.describe_overflow(cfg, nbrs, [state]) == (
+        f"SPH–SPH list: a particle needs {need} candidate slots, candidate capacity = 10")
+
+
+def test_run_names_the_overflow_it_cannot_fix(dam_break_runs, monkeypatch, caplog):
+    """driver.run logs each recomputation with the decoded overflow, and when it may recompute
+    no more (MAX_RECOMPUTES = 0 here) its SimulationError names the list, the need and the
+    capacity (the tight dam-break list: K = the initial occupancy, rows overflow first). Both runs
+    reuse the compiled rollouts of dam_break_runs."""
+    import logging
+
+    from jaxsph import driver
+
+    r = dam_break_runs
+    k0 = r["nb_tight"].sph.idx.shape[1]
+    kw = dict(n_frames=8, steps_per_frame=25, frames_per_chunk=2, progress=False)
+    with caplog.at_level(logging.INFO, logger="jaxsph.driver"):
+        again = driver.run(r["cfg"], r["params"], r["state0"], nbrs=r["nb_tight"], **kw)
+    assert again.recomputed_chunks == r["tight"].recomputed_chunks
+    logged = [m for m in caplog.messages if "recomputing the chunk" in m]
+    assert len(logged) == again.recomputed_chunks and "SPH–SPH list: a row needs" in logged[0]
+    assert f"capacity K = {k0}" in logged[0]
+    monkeypatch.setattr(driver, "MAX_RECOMPUTES", 0)
+    with pytest.raises(driver.SimulationError, match=rf"still overflowing .*: SPH–SPH list: a row needs \d+ "
+                                                        rf"neighbours, capacity K = {k0}"):
+        driver.run(r["cfg"], r["params"], r["state0"], nbrs=r["nb_tight"], **kw)
