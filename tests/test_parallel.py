@@ -29,8 +29,26 @@ CHILD = textwrap.dedent("""
         return jnp.sum(jax.jit(rhs)(params._replace(fluid=fp), out, nbrs).acceleration ** 2)
 
     grad = jnp.stack(jax.grad(loss, argnums=(0, 1))(params.fluid.alpha, params.fluid.mu))
+
+    # every stage of a Type 2 impact (solid metric / gradient / momentum passes, rigid loads, eq. 23)
+    # through the split: blocks of 64 rows so that its ~400 solid rows are split over two devices
+    from jaxsph import pairs
+    pairs.PAIR_BLOCK = 64
+    cfg2, params2, state2 = scenes.build("abrasive_impact", abrasive="rigid", width=1.44e-3, height=0.72e-3,
+                                         dtype="float64")
+    state2, nbrs2 = integrate.prepare(cfg2, params2, state2)
+    r0, r1 = cfg2.phases["rigid"]
+    moved = state2._replace(  # the abrasive's particles pushed into contact range, random-ish velocities
+        position=state2.position.at[r0:r1, 1].add(-2.2 * cfg2.dx),
+        velocity=state2.velocity + 3.0 * jnp.sin(37.0 * jnp.arange(state2.velocity.size)).reshape(state2.velocity.shape))
+    rhs2 = physics.make_rhs(cfg2)
+    jaxpr2 = str(jax.make_jaxpr(jax.jit(rhs2))(params2, moved, nbrs2))
+    rates2 = jax.jit(rhs2)(params2, moved, nbrs2)
     print(json.dumps({"devices": len(jax.devices()), "sharded": "shard_map" in jaxpr, "n_fluid": cfg.n_fluid,
-                      "position": out.position.tolist(), "density": out.density.tolist(), "grad": grad.tolist()}))
+                      "position": out.position.tolist(), "density": out.density.tolist(), "grad": grad.tolist(),
+                      "solid_sharded": "shard_map" in jaxpr2, "solid_acc": rates2.acceleration.tolist(),
+                      "stress_rate": rates2.solid.stress_rate.tolist(),
+                      "body_acc": rates2.rigid.acceleration.tolist()}))
 """)
 
 
@@ -55,6 +73,18 @@ def test_two_cpu_devices_split_the_rows_and_agree_with_one(one_and_two):
     assert two["devices"] == 2 and two["sharded"]  # the fluid rows (2 000+) went through shard_map
     for field in ("position", "density"):
         a, b = np.asarray(one[field]), np.asarray(two[field])
+        np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-12 * np.max(np.abs(a)), err_msg=field)
+
+
+def test_solid_and_rigid_stages_split_and_agree_with_one(one_and_two):
+    """The solid, rigid and contact stages of a Type 2 impact through the row split (blocks of
+    64 rows) against one device, at a state with random velocities: every pair term is computed by
+    the same code on the same slots, so the rates agree to round-off."""
+    one, two = one_and_two
+    assert not one["solid_sharded"] and two["solid_sharded"]
+    for field in ("solid_acc", "stress_rate", "body_acc"):
+        a, b = np.asarray(one[field]), np.asarray(two[field])
+        assert np.max(np.abs(a)) > 0, field
         np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-12 * np.max(np.abs(a)), err_msg=field)
 
 
