@@ -41,13 +41,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import coupling, driver, params as P, stability
-from ..config import CouplingModel, DemModel, FluidModel, Physics, SceneConfig, WallModel
+from .. import coupling, driver, params as P
+from ..config import CouplingModel, DemModel
 from ..kernels import get_kernel
 from ..state import make_dem_state, make_state
-from ._geometry import hydrostatic_density, lattice, tank_walls
-from . import _checks as C
-from ._tank import check_clearance
+from . import _checks as C, _tank as T
 from ._overrides import merge_overrides
 
 G = 9.81
@@ -89,51 +87,40 @@ def build(**overrides):
     the paper's Δt = 2.5e-7 s (unless ``dt`` is given); ``"low_mach"`` a linear EOS with ``c0``."""
     o = _merge(overrides)
     dx, dtype = float(o["dx"]), o["dtype"]
-    h = o["h_factor"] * dx
     d = float(o["diameter"])
     h_c = o["hc_factor"] * d
-    skin = 0.25 * h
-    layers = o["layers"]
-    margin = layers * dx + 2 * (2 * max(h, h_c) + skin)
-    x0 = y0 = margin
     width, depth = float(o["width"]), float(o["depth"])
-    nx, ny = int(round(width / dx)), int(round(depth / dx))
-    wall_height = depth + 0.25 * width
-    fluid_pos = lattice(x0, y0, nx, ny, dx)
-    wall_pos = tank_walls(x0, y0, width, wall_height, dx, layers)
-    check_clearance(fluid_pos, wall_pos, dx)
-    box = (x0 + width + margin, y0 + wall_height + margin)
+    # the shared tank (scenes/_tank.py), its box margin wide enough for the coupling kernel (h_c)
+    tank = T.tank_geometry(water_width=width, water_height=depth, tank_width=width, wall_height=depth + 0.25 * width,
+                           dx=dx, h_factor=o["h_factor"], layers=o["layers"], reach=h_c)
+    x0, y0 = tank.x0, tank.y0
 
     physical = o["sound"] == "physical"
     eos = "mie_gruneisen" if physical else "linear"
     rho0 = float(o["rho_f"])
     c0 = 1480.0 if physical else float(o["c0"])
     walls_dem = (((x0, y0), (0.0, 1.0)), ((x0, y0), (1.0, 0.0)), ((x0 + width, y0), (-1.0, 0.0)))
-    physics = Physics(
-        fluid=FluidModel(eos=eos, viscosity="lo_shao", artificial_viscosity=o["alpha"] > 0,
-                         density_diffusion="molteni" if o["delta"] > 0 else None, negative_pressure="keep"),
-        walls=WallModel(kind="dynamic", layers=layers), gravity=True,
+    physics = T.water_physics(
+        eos=eos, viscosity="lo_shao", alpha=o["alpha"], beta=0.0,
+        density_diffusion="molteni" if o["delta"] > 0 else None, negative_pressure="keep", layers=tank.layers,
         dem=DemModel(walls=walls_dem, damping="restitution", clip_attraction=True, friction=True),
         coupling=CouplingModel(drag_law=o["drag_law"], porosity_exponent=o["porosity_exponent"],
                                drag_model=o["drag_model"]))
-    cfg = SceneConfig(name="sedimentation", n_fluid=len(fluid_pos), n_wall=len(wall_pos), dx=dx, h=float(h),
-                      box=tuple(float(b) for b in box), physics=physics, h_c=float(h_c), n_points=1,
-                      skin=float(skin), dtype=dtype,
-                      extras=(("x0", x0), ("y0", y0), ("width", width), ("depth", depth),
-                              ("sound", o["sound"]), ("diameter", d), ("release_height", float(o["release_height"]))))
-    eos_p = P.eos_params(eos, rho0=rho0, c0=c0, dtype=dtype)
-    prm = P.Params(fluid=P.fluid_params(eos_p, mu=o["mu"], alpha=o["alpha"], beta=0.0, delta=o["delta"], dtype=dtype),
-                   gravity=jnp.asarray([0.0, -G], dtype), dt=jnp.asarray(1.0, dtype),
-                   dem=P.dem_params(k_n=o["k_n"], restitution=o["restitution"], friction=o["friction"],
-                                    density=o["rho_p"], dtype=dtype),
-                   coupling=P.coupling_params(cd=o["cd"], dtype=dtype))
+    cfg = T.tank_config(tank, name="sedimentation", physics=physics, dtype=dtype, h_c=float(h_c), n_points=1,
+                        extras=(("x0", x0), ("y0", y0), ("width", width), ("depth", depth), ("sound", o["sound"]),
+                                ("diameter", d), ("release_height", float(o["release_height"]))))
+    prm = T.water_params(eos=eos, rho0=rho0, c0=c0, mu=o["mu"], alpha=o["alpha"], beta=0.0, delta=o["delta"],
+                         dtype=dtype, g=G,
+                         dem=P.dem_params(k_n=o["k_n"], restitution=o["restitution"], friction=o["friction"],
+                                          density=o["rho_p"], dtype=dtype),
+                         coupling=P.coupling_params(cd=o["cd"], dtype=dtype))
 
     disk = make_dem_state([[x0 + o["release_x"], y0 + o["release_height"]]], 0.5 * d, o["rho_p"],
                           n_walls=len(walls_dem), dtype=dtype)
-    # Locally averaged density ρ̄ = ε ρ (eq. 4) with ρ carrying the hydrostatic pressure.
-    rho_f = hydrostatic_density(eos, y0 + depth - fluid_pos[:, 1], rho0, c0, G)
-    col_top = np.where((wall_pos[:, 0] > x0) & (wall_pos[:, 0] < x0 + width), y0 + depth, y0)
-    rho_w = np.maximum(hydrostatic_density(eos, col_top - wall_pos[:, 1], rho0, c0, G), rho0)
+    # Locally averaged density ρ̄ = ε ρ (eq. 4) with ρ carrying the hydrostatic pressure (the side
+    # walls stay at ρ0, the bed under the water carries the column).
+    rho_f, rho_w = T.hydrostatic_start(tank, eos, rho0, c0, G, left_wall=False)
+    fluid_pos, wall_pos = tank.fluid_pos, tank.wall_pos
     kernel = get_kernel("cubic_spline")
     r2 = np.sum((fluid_pos - np.asarray(disk.position)) ** 2, axis=1)
     eps = 1.0 - np.asarray(kernel.w(jnp.asarray(r2), h_c, 2)) * math.pi * (0.5 * d) ** 2
@@ -143,16 +130,8 @@ def build(**overrides):
     mass = np.concatenate([eps * rho0 * dx ** 2, np.full(len(wall_pos), rho0 * dx ** 2)])
     state = make_state(np.concatenate([fluid_pos, wall_pos]), 0.0, np.concatenate([eps * rho_f, rho_w]),
                        mass, dtype, dem=disk)
-    if o["dt"] is not None:
-        dt = float(o["dt"])
-    elif physical:
-        dt = 2.5e-7  # Table 3
-    else:
-        dt = stability.stable_dt(cfg, prm, state=state)
-    prm = prm._replace(dt=jnp.asarray(dt, dtype))
-    stability.check_state(cfg, state)
-    stability.check_dt(cfg, prm, state=state)
-    return cfg, prm, state
+    dt = o["dt"] if o["dt"] is not None else (2.5e-7 if physical else None)  # Table 3; None: stable Δt
+    return cfg, T.finish(cfg, prm, state, dt), state
 
 
 def run_plan(cfg, params, t_end=None, frame_dt=None):
