@@ -134,3 +134,67 @@ def test_other_t_end_reuses_the_compiled_rollout(built):
     np.testing.assert_array_equal(out[0][0], out[1][0])
     np.testing.assert_array_equal(out[0][1], out[1][1])
     assert scenes.get("colliding_rings").run_plan(*a[:2], t_end=1.0e-4) != scenes.get("colliding_rings").run_plan(*b[:2], t_end=2.0e-4)
+
+
+# ---- one run-plan helper (scenes/_plan.py) --------------------------------------------------
+
+def _times(name, cfg, params, plan):
+    """The scene's plan values in seconds, as its run_plan hands them to _plan.frames_plan."""
+    from jaxsph.scenes import _plan
+
+    mod = scenes.get(name)
+
+    def v(key):
+        return plan.get(key, mod.DEFAULTS[key])
+
+    if name == "dam_break":
+        ts = mod.time_scale(cfg)
+        return dict(t_end=v("T_end") * ts, frame_dt=v("frame_dT") * ts)
+    if name == "sedimentation":
+        return dict(t_end=plan["t_end"] if "t_end" in plan else mod.default_t_end(cfg, params), frame_dt=v("frame_dt"))
+    if name == "oscillating_plate":
+        return dict(frame_dt=cfg.extra("period") / v("frames_per_period"),
+                    n_frames=_plan.ceil(v("periods") * v("frames_per_period")))
+    return dict(t_end=v("t_end"), n_frames=v("n_frames"))
+
+
+@pytest.mark.parametrize("name", sorted(SMALL))
+def test_run_plan_is_the_shared_frames_plan(built, name):
+    """Every scene's run_plan is _plan.frames_plan of its times, at the defaults and the OTHER values."""
+    from jaxsph.scenes import _plan
+
+    cfg, params, _ = built(name)
+    mod = scenes.get(name)
+    for plan in [{}, OTHER[name], *({k: v} for k, v in OTHER[name].items())]:
+        assert mod.run_plan(cfg, params, **plan) == _plan.frames_plan(params, **_times(name, cfg, params, plan)), plan
+
+
+# Round values whose plan is a whole number up to the division's round-off: before the shared
+# helper the plain ceilings gave the second value (one step per frame or one frame too many).
+TIES = [("hydrostatic", 1e-7, dict(t_end=0.1, n_frames=4), (4, 250000), (4, 250001)),
+        ("colliding_rings", 1.6e-6, dict(t_end=1e-3, n_frames=25), (25, 25), (25, 26)),
+        ("sedimentation", 2e-6, dict(t_end=1.3, frame_dt=0.05), (26, 25000), (27, 25000)),
+        ("oscillating_plate", 4e-5, dict(periods=2.2, frames_per_period=25), 55, 56)]
+
+
+@pytest.mark.parametrize("name,dt,plan,expected,before", TIES, ids=[t[0] for t in TIES])
+def test_plan_at_a_tie_is_the_exact_count(built, name, dt, plan, expected, before):
+    cfg, params, _ = built(name)
+    got = scenes.get(name).run_plan(cfg, params._replace(dt=jnp.asarray(dt, jnp.float64)), **plan)
+    if name == "oscillating_plate":  # 2.2 × 25 = 55.000000000000007 frames
+        got = got[0]
+    assert got == expected and got != before
+
+
+def test_frames_plan_takes_two_of_three():
+    from jaxsph.scenes._plan import ceil, frames_plan
+
+    params = scenes.build("hydrostatic", dx=0.1, dtype="float64")[1]._replace(dt=jnp.asarray(0.01))
+    assert frames_plan(params, t_end=1.0, n_frames=4) == (4, 25)
+    assert frames_plan(params, t_end=1.0, frame_dt=0.3) == (4, 30)
+    assert frames_plan(params, frame_dt=0.251, n_frames=4) == (4, 26)
+    assert frames_plan(params, t_end=1.0, frame_dt=1e-4) == (100, 1)  # at least one step a frame
+    for bad in (dict(t_end=1.0), dict(t_end=1.0, frame_dt=0.1, n_frames=3), {}):
+        with pytest.raises(TypeError, match="exactly two"):
+            frames_plan(params, **bad)
+    assert (ceil(3.0000000000000004), ceil(3.000001), ceil(0.2), ceil(7.0)) == (3, 4, 1, 7)

@@ -1,8 +1,6 @@
 """Shared construction of solid-only scenes (elastic test cases of Gray, Monaghan & Swift 2001)."""
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import jax.numpy as jnp
 
@@ -10,6 +8,7 @@ from .. import params as P
 from ..config import Physics, SceneConfig
 from ..state import make_solid_state, make_state
 from . import _checks as C
+from ._plan import frames_plan
 
 
 def annulus(cx, cy, r_in, r_out, dx):
@@ -58,7 +57,7 @@ def time_plan(defaults, params, t_end=None, n_frames=None):
     no part of the scene's config: a run of another length reuses the compiled rollout."""
     t_end = C.plan_time("t_end", defaults["t_end"] if t_end is None else t_end)
     n_frames = C.plan_frames("n_frames", defaults["n_frames"] if n_frames is None else n_frames)
-    return n_frames, int(math.ceil(t_end / n_frames / C.plan_dt(params)))
+    return frames_plan(params, t_end=t_end, n_frames=n_frames)
 
 
 def fragments(position, link):

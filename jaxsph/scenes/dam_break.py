@@ -14,6 +14,7 @@ import numpy as np
 from .. import diagnostics
 from . import _checks as C
 from ._overrides import merge_overrides
+from ._plan import frames_plan
 from ._tank import G, build_tank
 
 DEFAULTS = dict(dx=0.02, L=1.0, tank_length=4.0, wall_height=3.0, lid=True, h_factor=1.5, c0_factor=10.0, eos="tait",
@@ -58,15 +59,13 @@ def time_scale(cfg):
 
 
 def run_plan(cfg, params, T_end=None, frame_dT=None):
-    """(n_frames, steps_per_frame) covering T_end with a frame every frame_dT (dimensionless)."""
+    """(n_frames, steps_per_frame) covering T_end with a frame every frame_dT (dimensionless; in
+    seconds × :func:`time_scale` for :func:`_plan.frames_plan`)."""
     T_end = C.plan_time("T_end", DEFAULTS["T_end"] if T_end is None else T_end,
                         "dimensionless end time T = t sqrt(2g/L)")
     frame_dT = C.plan_time("frame_dT", DEFAULTS["frame_dT"] if frame_dT is None else frame_dT,
                            "dimensionless time between frames")
-    dt = C.plan_dt(params)
-    spf = max(1, int(round(frame_dT * time_scale(cfg) / dt)))
-    n_frames = int(math.ceil(T_end * time_scale(cfg) / (spf * dt)))
-    return n_frames, spf
+    return frames_plan(params, t_end=T_end * time_scale(cfg), frame_dt=frame_dT * time_scale(cfg))
 
 
 def make_save(cfg):

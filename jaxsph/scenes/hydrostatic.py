@@ -1,12 +1,11 @@
 """Still water in a tank: the hydrostatic pressure test, p(y) = ρ0 g (H − y)."""
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from . import _checks as C
 from ._overrides import merge_overrides
+from ._plan import frames_plan
 from ._tank import build_tank
 
 DEFAULTS = dict(dx=0.02, width=1.0, depth=0.5, h_factor=1.25, c0_factor=10.0, eos="tait", mu=1.0e-3,
@@ -44,11 +43,10 @@ def make_save(cfg):
 
 
 def run_plan(cfg, params, t_end=None, n_frames=None):
-    """(n_frames, steps_per_frame) covering t_end."""
+    """(n_frames, steps_per_frame) covering t_end [s] in n_frames frames (:func:`_plan.frames_plan`)."""
     t_end = C.plan_time("t_end", DEFAULTS["t_end"] if t_end is None else t_end)
     n_frames = C.plan_frames("n_frames", DEFAULTS["n_frames"] if n_frames is None else n_frames)
-    steps = int(math.ceil(t_end / C.plan_dt(params) / n_frames))
-    return n_frames, steps
+    return frames_plan(params, t_end=t_end, n_frames=n_frames)
 
 
 def pressure_profile(cfg, params, state, n_bins=10, exclude=None):

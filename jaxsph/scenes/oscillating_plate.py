@@ -21,6 +21,7 @@ from ..config import SolidModel
 from ._geometry import lattice
 from . import _checks as C
 from ._overrides import merge_overrides
+from ._plan import ceil as plan_ceil, frames_plan
 from ._solid import build_solid
 
 KL = 1.875104068711961  # first root of cos(kL) cosh(kL) = −1
@@ -88,14 +89,13 @@ def build(**overrides):
 
 def run_plan(cfg, params, periods=None, frames_per_period=None):
     """(n_frames, steps_per_frame) covering ``periods`` theory periods with ``frames_per_period``
-    frames each (defaults: DEFAULTS "periods", "frames_per_period")."""
+    frames each (defaults: DEFAULTS "periods", "frames_per_period"): ceil(periods × frames_per_period)
+    frames of at least a period / frames_per_period (:func:`_plan.frames_plan`)."""
     periods = C.plan_time("periods", DEFAULTS["periods"] if periods is None else periods,
                           "run length in theory periods")
     fpp = C.plan_time("frames_per_period", DEFAULTS["frames_per_period"] if frames_per_period is None
                       else frames_per_period, "output frames per theory period")
-    n_frames = int(math.ceil(periods * fpp))
-    spf = int(math.ceil(cfg.extra("period") / fpp / C.plan_dt(params)))
-    return n_frames, spf
+    return frames_plan(params, frame_dt=cfg.extra("period") / fpp, n_frames=plan_ceil(periods * fpp))
 
 
 _SAVES = {}

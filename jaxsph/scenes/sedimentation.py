@@ -47,6 +47,7 @@ from ..kernels import get_kernel
 from ..state import make_dem_state, make_state
 from . import _checks as C, _tank as T
 from ._overrides import merge_overrides
+from ._plan import frames_plan
 
 G = 9.81
 
@@ -135,24 +136,26 @@ def build(**overrides):
 
 
 def run_plan(cfg, params, t_end=None, frame_dt=None):
-    """(n_frames, steps_per_frame) covering t_end with a frame every frame_dt [s]. Default t_end:
+    """(n_frames, steps_per_frame) covering t_end with a frame every frame_dt [s]
+    (:func:`_plan.frames_plan`). Default t_end (:func:`default_t_end`):
     DEFAULTS["t_end"] (1.3 s), or 1.35 × the estimated time to reach the bed where that is later (a
     lighter or smaller disk), so the run covers the fall and the rest on the bed whatever the disk.
     Estimate: (fall height to gap 0.1 R)/v_t + v_t/g' with v_t = :func:`terminal_velocity` at ε = 1
     and g' = g (1 − ρ_f/ρ_p), the lag of the exponential approach to v_t (0.913 s for the defaults,
     :func:`reference_arrival` 0.912 s)."""
-    dt = C.plan_dt(params)
-    if t_end is None:
-        rho_p, d, g = disk_properties(cfg, params)
-        v_t = terminal_velocity(cfg, params)
-        g_eff = g * (1.0 - float(params.fluid.eos.rho0) / rho_p)
-        fall = (float(cfg.extra("release_height")) - 0.55 * d) / v_t + v_t / g_eff
-        t_end = max(DEFAULTS["t_end"], 1.35 * fall)
-    t_end = C.plan_time("t_end", t_end)
+    t_end = C.plan_time("t_end", default_t_end(cfg, params) if t_end is None else t_end)
     frame_dt = C.plan_time("frame_dt", DEFAULTS["frame_dt"] if frame_dt is None else frame_dt,
                            "time between frames [s]")
-    spf = max(1, int(round(frame_dt / dt)))
-    return int(math.ceil(t_end / (spf * dt))), spf
+    return frames_plan(params, t_end=t_end, frame_dt=frame_dt)
+
+
+def default_t_end(cfg, params):
+    """:func:`run_plan`'s default end time [s]: max(DEFAULTS["t_end"], 1.35 × the estimated fall)."""
+    rho_p, d, g = disk_properties(cfg, params)
+    v_t = terminal_velocity(cfg, params)
+    g_eff = g * (1.0 - float(params.fluid.eos.rho0) / rho_p)
+    fall = (float(cfg.extra("release_height")) - 0.55 * d) / v_t + v_t / g_eff
+    return max(DEFAULTS["t_end"], 1.35 * fall)
 
 
 def save_disk(params, state):
