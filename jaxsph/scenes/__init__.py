@@ -1,7 +1,8 @@
 """Scene registry: ``build(name, **overrides) -> (cfg, params, state)``.
 
 Each scene module provides ``DEFAULTS`` (the keys ``--set`` accepts), ``build(**overrides)``,
-``run_plan(cfg, params)`` -> (n_frames, steps_per_frame) and ``validate(size)`` -> metric dicts.
+``run_plan(cfg, params)`` -> (n_frames, steps_per_frame) (its plan keys in its own units, ending in
+``_plan.frames_plan``) and ``validate(size)`` -> metric dicts. Tank scenes build on ``_tank.py``.
 """
 from __future__ import annotations
 
