@@ -200,7 +200,10 @@ def stage_profile(cfg, params, state, nbrs, calls: int = 20) -> dict:
             with split_rows():
                 return fn(p, s, n)
 
-        ms = _mean_ms(jit_tuned()(prefix), (params, state, nbrs), calls)
+        fn_k = jit_tuned()(prefix)
+        # the best of 5 means: a share is a difference of two timings, and this machine's noise
+        # (±10 %) is larger than the small stages
+        ms = min(_mean_ms(fn_k, (params, state, nbrs), max(1, calls // 5)) for _ in range(5))
         out[names[k - 1]] = round(ms - before, 4)
         before = ms
     return out
