@@ -21,10 +21,11 @@ that makes a pair loop fast on the 2-core CPU (docs/design.md §4, §7), so ever
 
 Neighbour phases: a pass lists the phases whose particles take part; the others drop out of its
 sums because their m_b (the factor every SPH pair term carries) is selected as 0 from the
-neighbour's index range. That is a select per slot, not a separate gather: the lists are Dense
-over all phases, so a row's slots of other phases are still visited (reading them not at all
-would need phase-grouped slots in the neighbour builder, as the wall rows have; see the issue
-note).
+neighbour's index range. That is a select per slot, not a separate gather. The main list is Dense
+over all phases, so a pass over it visits its rows' slots of other phases too; a pass whose
+neighbour phases are a minority of its rows' slots (the interface and rigid–fluid passes) names a
+``group`` and reads the phase-group sub-list of the neighbour builder instead
+(``neighbors.pair_groups``: exactly those neighbours, K_g slots).
 """
 from __future__ import annotations
 
@@ -180,8 +181,9 @@ class split_rows:
 def map_rows(fn, row_args, idx, block=None, rows=None, width=None):
     """Apply ``fn(row_args, idx_rows) -> tuple of [R]`` over row blocks with lax.map.
 
-    row_args: tuple of per-row arrays [R, ...]; idx: the neighbour list [N, K]; rows: the (start,
-    stop) of idx's rows that ``row_args`` belong to (default all N); width: read only the first
+    row_args: tuple of per-row arrays [R, ...]; idx: the neighbour list [N, K] (or a phase-group
+    sub-list [R_g, K_g] with rows (0, R_g)); rows: the (start, stop) of idx's rows that ``row_args``
+    belong to (default all of idx's rows); width: read only the first
     ``width`` columns of idx (default K). Full blocks go through lax.map, the remainder rows
     through one direct call; outputs are concatenated back to [R]. With several CPU devices the
     rows are split over them (:func:`row_mesh`).
@@ -195,10 +197,8 @@ def map_rows(fn, row_args, idx, block=None, rows=None, width=None):
     width = idx.shape[1] if width is None else width
     r = stop - start
     mesh = row_mesh()
-    # split over the CPU devices when each gets at least two blocks and the last part's overrun
-    # stays inside the list (its extra rows are computed and dropped)
-    if (_SPLIT["on"] and mesh is not None and r >= 2 * block * mesh.size
-            and start + -(-r // mesh.size) * mesh.size <= idx.shape[0]):
+    # split over the CPU devices when each gets at least two blocks
+    if _SPLIT["on"] and mesh is not None and r >= 2 * block * mesh.size:
         return _map_rows_sharded(mesh, fn, row_args, idx, block, start, stop, width)
     return _map_rows_local(fn, row_args, idx, block, start, r, width)
 
@@ -232,25 +232,31 @@ def _map_rows_sharded(mesh, fn, row_args, idx, block, start, stop, width):
     and each device slices its own rows: with a sharded input XLA's partitioner propagated the row
     sharding into the rest of the step and surrounded it with collectives (7.4 ms a step against
     4.8 ms on one device, 20k dam break). The row results come back in one collective over one
-    [n_out, rows] array: each device's part in its place in zeros, summed (x + 0 = x exactly)."""
+    [n_out, rows] array: each device's part in its place in zeros, summed (x + 0 = x exactly).
+
+    Parts have ``per = ceil(r / n)`` rows; where r is not a multiple of n the last part is moved
+    back to end at row ``stop`` (so it never reads past the rows given: a phase-group sub-list has
+    exactly its R_g rows), and its rows that the part before it also computed are zeroed in it."""
     from jax.sharding import PartitionSpec as P
 
     n_dev = mesh.size
     r = stop - start
-    per = -(-r // n_dev)  # the last part may run past ``stop`` (rows of the next phase): dropped
-    pad_rows = per * n_dev - r
-    if pad_rows:
-        row_args = tuple(jnp.concatenate([x, jnp.repeat(x[-1:], pad_rows, axis=0)]) for x in row_args)
+    per = -(-r // n_dev)
 
     def local(args, idx_all):
         dev = jax.lax.axis_index("rows")
-        args = tuple(jax.lax.dynamic_slice_in_dim(x, dev * per, per) for x in args)
-        mine = jnp.stack(_map_rows_local(fn, args, idx_all, block, start + dev * per, per, width))
-        full = jnp.zeros((mine.shape[0], per * n_dev) + mine.shape[2:], mine.dtype)
-        return jax.lax.psum(jax.lax.dynamic_update_slice_in_dim(full, mine, dev * per, axis=1), "rows")
+        own = dev * per  # this part's first row (relative to start)
+        first = jnp.minimum(own, r - per)  # where it is computed from
+        args = tuple(jax.lax.dynamic_slice_in_dim(x, first, per) for x in args)
+        mine = jnp.stack(_map_rows_local(fn, args, idx_all, block, start + first, per, width))
+        if per * n_dev != r:
+            keep = (first + jnp.arange(per)) >= own
+            mine = jnp.where(keep.reshape((1, per) + (1,) * (mine.ndim - 2)), mine, jnp.zeros((), mine.dtype))
+        full = jnp.zeros((mine.shape[0], r) + mine.shape[2:], mine.dtype)
+        return jax.lax.psum(jax.lax.dynamic_update_slice_in_dim(full, mine, first, axis=1), "rows")
 
     out = jax.shard_map(local, mesh=mesh, in_specs=(P(), P()), out_specs=P(), check_vma=False)(row_args, idx)
-    return tuple(o[:r] for o in out)
+    return tuple(out)
 
 
 # ---- passes as data ---------------------------------------------------------------------------
@@ -352,6 +358,11 @@ class PairPass:
     width:      read only the first ``width`` slots of each row (wall rows: their non-wall
                 neighbours, ``neighbors.wall_capacity``); None: all K
     block:      rows per lax.map block (None: :data:`PAIR_BLOCK`)
+    group:      read the rows' neighbours from the phase-group sub-list of this name
+                (``SphNeighbors.groups``, ``neighbors.pair_groups``: exactly the rows' neighbours
+                of the group's phases, [R, K_g], row 0 the pass's first row) instead of the main
+                list; the group's rows must be the pass's rows and its neighbour phases cover the
+                pass's (the m_b select stays, one select). None: the main list, all K slots.
     """
 
     name: str
@@ -363,14 +374,34 @@ class PairPass:
     row_velocity: bool = True
     width: Optional[int] = None
     block: Optional[int] = None
+    group: Optional[str] = None
 
 
-def run_pass(cfg, kernel, pp: PairPass, columns: Columns, row_values: dict, idx):
+def pass_list(cfg, pp: PairPass, nbrs):
+    """``(list, rows)``: the neighbour list the pass ``pp`` reads and the (start, stop) of its rows
+    in it. ``nbrs``: the SPH–SPH list (``neighbors.SphNeighbors``) or, for a pass without a group,
+    its ``idx`` array."""
+    start, stop = phase_rows(cfg, pp.rows)
+    if pp.group is None:
+        return getattr(nbrs, "idx", nbrs), (start, stop)
+    groups = getattr(nbrs, "groups", None)
+    if not groups or pp.group not in groups:
+        raise ValueError(f"pair pass {pp.name}: no neighbour group {pp.group!r} in this list "
+                         f"(groups: {tuple(groups or ())}); pass the SphNeighbors, not its idx")
+    sub = groups[pp.group]
+    if sub.shape[0] != stop - start:
+        raise ValueError(f"pair pass {pp.name}: group {pp.group!r} has {sub.shape[0]} rows, the pass {stop - start}")
+    return sub, (0, stop - start)
+
+
+def run_pass(cfg, kernel, pp: PairPass, columns: Columns, row_values: dict, nbrs):
     """Run the pass ``pp`` over its rows: a tuple of [R] outputs (R = the rows' count).
 
     ``row_values`` maps each of ``pp.row_fields`` to its values on the pass's rows, [R] or [R, c]
-    (position and velocity are taken from ``columns``)."""
+    (position and velocity are taken from ``columns``). ``nbrs``: the SPH–SPH list
+    (``neighbors.SphNeighbors``; needed for a pass with a ``group``) or its ``idx`` [N, K]."""
     start, stop = phase_rows(cfg, pp.rows)
+    idx, list_rows = pass_list(cfg, pp, nbrs)
     names = ("position",) + (("velocity",) if pp.row_velocity else ()) + tuple(pp.row_fields)
     base = {"position": columns.position[start:stop], "velocity": columns.velocity[start:stop]}
     args = tuple(base[k] if k in base else row_values[k] for k in names)
@@ -383,4 +414,4 @@ def run_pass(cfg, kernel, pp: PairPass, columns: Columns, row_values: dict, idx)
         return tuple(sums) if pp.finish is None else tuple(pp.finish(rows, sums))
 
     with jax.named_scope(pp.name):
-        return map_rows(block_fn, args, idx, pp.block, rows=(start, stop), width=pp.width)
+        return map_rows(block_fn, args, idx, pp.block, rows=list_rows, width=pp.width)

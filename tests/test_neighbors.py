@@ -506,3 +506,114 @@ def test_run_names_the_overflow_it_cannot_fix(dam_break_runs, monkeypatch, caplo
     with pytest.raises(driver.SimulationError, match=rf"still overflowing .*: SPH–SPH list: a row needs \d+ "
                                                         rf"neighbours, capacity K = {k0}"):
         driver.run(r["cfg"], r["params"], r["state0"], nbrs=r["nb_tight"], **kw)
+
+
+# ---- phase-group sub-lists -------------------------------------------------------------------
+
+def brute_group_pairs(pos, cfg, name):
+    """All-pairs reference of one phase group: (row relative to the group's first row, neighbour)
+    for every pair within 2h + skin of a row of the group's row phases with a particle of its
+    neighbour phases (no wall is in a group)."""
+    _, rows, nbr_phases = next(g for g in neighbors.pair_groups(cfg) if g[0] == name)
+    a, b = cfg.phase_range(*rows)
+    keep = np.zeros(len(pos), bool)
+    for p in nbr_phases:
+        lo, hi = cfg.phase_range(p)
+        keep[lo:hi] = True
+    pos = np.asarray(pos)
+    d2 = np.sum((pos[a:b, None, :] - pos[None, :, :]) ** 2, axis=-1)
+    i, j = np.nonzero((d2 < cfg.cutoff ** 2) & keep[None, :] & (np.arange(len(pos))[None, :] != np.arange(a, b)[:, None]))
+    return set(zip(i.tolist(), j.tolist()))
+
+
+def _slab():
+    from test_fluid_solid import water_on_slab
+
+    return water_on_slab()
+
+
+def test_phase_groups_are_declared_from_the_scene(dam_break_small):
+    """Water with a solid: the interface groups both ways; a rigid body in water: rigid_fluid;
+    a scene without those pairings (dam break, dry impact, rings) has none and carries no sub-list."""
+    cfg, _, state = _slab()
+    assert neighbors.pair_groups(cfg) == (("fluid_solid", ("fluid",), ("solid", "support")),
+                                          ("solid_fluid", ("solid", "support"), ("fluid",)))
+    cfg_db, _, state_db = dam_break_small
+    assert neighbors.pair_groups(cfg_db) == ()
+    nb = neighbors.allocate(cfg_db, state_db)
+    assert nb.sph.groups == {} and len(neighbors.capacities(nb)) == 2
+    from jaxsph import scenes
+
+    for scene, kw in (("abrasive_impact", {}), ("colliding_rings", {})):
+        assert neighbors.pair_groups(scenes.build(scene, **kw)[0]) == ()
+
+
+def test_group_sub_lists_hold_exactly_the_group_pairs():
+    """Each sub-list holds, per row, exactly the row's neighbours of the group's phases (brute
+    force), in the main list's slot order, right after allocation and after a jit Verlet rebuild
+    at moved positions; K_g is well below K."""
+    cfg, _, state = _slab()
+    n = cfg.n_sph
+    pos = np.asarray(state.position)
+    rng = np.random.default_rng(11)
+    moved = pos.copy()
+    f0, f1 = cfg.fluid_range
+    s0, s1 = cfg.solid_range
+    moved[f0:f1] += rng.uniform(-0.3, 0.3, (f1 - f0, 2)) * cfg.dx
+    moved[s0:s1] += rng.uniform(-0.1, 0.1, (s1 - s0, 2)) * cfg.dx
+    nbrs = neighbors.allocate(cfg, state).sph
+    k = nbrs.idx.shape[1]
+    caps = neighbors.capacities(neighbors.SceneNeighbors(nbrs, None, None))
+    assert len(caps) == 4 and all(c < k for c in caps[2:])
+    rebuilt = _jit_update(cfg)(jnp.asarray(moved), nbrs._replace(reference=nbrs.reference + 1.0))
+    assert int(rebuilt.rebuilds) == 1
+    for lst, p in ((nbrs, pos), (rebuilt, moved)):
+        assert not bool(neighbors.overflowed(lst))
+        main = np.asarray(lst.idx)
+        for name, _, _ in neighbors.pair_groups(cfg):
+            sub = np.asarray(lst.groups[name])
+            a, b = neighbors.group_rows(cfg, name)
+            assert sub.shape[0] == b - a
+            assert list_pairs(sub, n) == brute_group_pairs(p, cfg, name)
+            want = brute_group_pairs(p, cfg, name)
+            assert want  # the interface exists
+            for i in range(b - a):  # slot order: the main row's entries of those phases, in order
+                got = sub[i][sub[i] < n]
+                assert list(got) == [j for j in main[a + i] if (i, j) in want]
+
+
+def test_group_overflow_is_decoded_and_recovered():
+    """A sub-list allocated too small for a moved state overflows with SPH_GROUP_ROWS alone (K
+    suffices); describe_overflow names the group, the need and K_g; reallocate grows that K_g only
+    (K and the cell capacity stay) and the new sub-lists hold every group pair. allocate_at
+    round-trips the capacities (ensembles, checkpoints)."""
+    cfg, _, state = _slab()
+    n = cfg.n_sph
+    pos = np.asarray(state.position)
+    nbrs = neighbors.allocate(cfg, state).sph
+    k, cells = nbrs.idx.shape[1], nbrs.cells.cell_capacity
+    caps = neighbors.group_names(cfg)
+    # the fluid pressed 0.6 dx into the slab: the fluid rows near it get more solid neighbours
+    pressed = pos.copy()
+    f0, f1 = cfg.fluid_range
+    pressed[f0:f1, 1] -= 0.6 * cfg.dx
+    need = max(np.bincount([i for i, _ in brute_group_pairs(pressed, cfg, "fluid_solid")]))
+    small = neighbors.allocate_sph(cfg, jnp.asarray(pos), k, cell_capacity=cells,
+                                   group_capacity={"fluid_solid": need - 1})
+    assert small.groups["fluid_solid"].shape[1] < need
+    over = _jit_update(cfg)(jnp.asarray(pressed), small._replace(reference=small.reference + 1.0))
+    assert int(over.overflow) == neighbors.SPH_GROUP_ROWS
+    k_g = small.groups["fluid_solid"].shape[1]
+    msg = neighbors.describe_overflow(cfg, over)
+    assert (f"SPH–SPH list: a row of group fluid_solid (fluid rows) needs {need} solid+support neighbours, "
+            f"capacity K_g = {k_g}") == msg
+    fresh = neighbors.reallocate_sph(cfg, over, jnp.asarray(pressed), [pos, pressed])
+    assert not bool(neighbors.overflowed(fresh))
+    assert fresh.idx.shape[1] == k and fresh.cells.cell_capacity == cells
+    assert fresh.groups["fluid_solid"].shape[1] >= need
+    assert fresh.groups["solid_fluid"].shape == small.groups["solid_fluid"].shape
+    for name in caps:
+        assert list_pairs(fresh.groups[name], n) == brute_group_pairs(pressed, cfg, name)
+    scene = neighbors.SceneNeighbors(fresh, None, None)
+    again = neighbors.allocate_at(cfg, state._replace(position=jnp.asarray(pressed)), neighbors.capacities(scene))
+    assert neighbors.capacity_key(again) == neighbors.capacity_key(scene)

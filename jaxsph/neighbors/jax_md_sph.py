@@ -11,6 +11,7 @@ from ..kernels import SUPPORT
 from .capacity import GROWTH, SPH_HEADROOM, _round_up
 from .cells import (_CellSearch, _allocate_cells, _build, _cell_search, _max_candidates, _self_list_need_at,
                     _self_list_needs)
+from .groups import rebuild_groups
 from .lists import SPH_CELLS, SPH_ROWS, SPH_WALL_ROWS, SphNeighbors, _flag
 from .stale import _sph_list_stale
 from .strips import _wall_need, _wall_range, _wall_overflow, _walls_moving_only, _walls_moving_only_jit
@@ -66,7 +67,8 @@ def _update_sph_jax_md(cfg, position, nbrs, axis_name=None) -> SphNeighbors:
         overflow = (nbrs.overflow | _flag(cells.did_buffer_overflow, SPH_CELLS)
                     | _flag(jnp.any(count > capacity), SPH_ROWS)
                     | _flag(_wall_overflow(cfg, wall_count, capacity), SPH_WALL_ROWS))
-        return SphNeighbors(idx, cells, position, overflow, nbrs.rebuilds + 1)
+        groups, group_over = rebuild_groups(cfg, idx, nbrs.groups)
+        return SphNeighbors(idx, cells, position, overflow | group_over, nbrs.rebuilds + 1, groups)
 
     # one radius for every pair: the wall pairs' skin is the one skin
     stale = _sph_list_stale(cfg, position, nbrs.reference, axis_name, static=_wall_range(cfg),

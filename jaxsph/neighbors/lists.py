@@ -19,6 +19,7 @@ POINT_ROWS = 1 << 3  # SPH-to-points: a point has more SPH neighbours than Kc
 POINT_CELLS = 1 << 4  # SPH-to-points: a cell of the SPH particles' cell list is full
 DEM_ROWS = 1 << 5  # DEM–DEM: a disk has more neighbours than K
 DEM_CELLS = 1 << 6  # DEM–DEM: a cell of the disks' cell list is full
+SPH_GROUP_ROWS = 1 << 7  # SPH–SPH: a row of a phase-group sub-list has more group neighbours than its K_g
 
 
 def _flag(condition, bit: int):
@@ -33,9 +34,13 @@ class SphNeighbors(NamedTuple):
                only their non-wall neighbours, in the first ``wall_capacity(K)`` slots
     cells      :class:`StripCells`: the candidate capacity of the builds and their overflow bit
     reference  [N, d] positions at the last build (Verlet criterion)
-    overflow   []     int32 code: SPH_ROWS | SPH_WALL_ROWS | SPH_CELLS, the capacities that ran
-                      out since allocation (0: none)
+    overflow   []     int32 code: SPH_ROWS | SPH_WALL_ROWS | SPH_CELLS | SPH_GROUP_ROWS, the
+                      capacities that ran out since allocation (0: none)
     rebuilds   []     int32: how many times the list was rebuilt since allocation
+    groups     dict   name -> [R_g, K_g] int32 phase-group sub-list (:mod:`.groups`): for each group
+                      of ``groups.pair_groups(cfg)``, row i the main list's row start_g + i with
+                      only its neighbours of the group's neighbour phases, in slot order, padded
+                      with N; rebuilt with ``idx``. Empty for scenes without such groups.
     """
 
     idx: jnp.ndarray
@@ -43,6 +48,7 @@ class SphNeighbors(NamedTuple):
     reference: jnp.ndarray
     overflow: jnp.ndarray
     rebuilds: jnp.ndarray
+    groups: dict = {}  # never mutated: replaced with ``_replace``
 
 
 class PointNeighbors(NamedTuple):

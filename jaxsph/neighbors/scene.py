@@ -3,7 +3,8 @@ overflow (host), and their capacities."""
 from __future__ import annotations
 
 from .dem import allocate_dem, reallocate_dem, update_dem
-from .lists import SceneNeighbors
+from .groups import group_capacities, group_names
+from .lists import SceneNeighbors, SphNeighbors
 from .points import allocate_points, reallocate_points, update_points
 from .sph import allocate_sph, reallocate_sph, update_sph
 
@@ -29,10 +30,14 @@ def allocate(cfg, state, capacity: int | None = None) -> SceneNeighbors:
 
 
 def capacities(nbrs) -> tuple:
-    """(K, cell capacity) of each list present, in the order sph, points, dem."""
+    """(K, cell capacity) of each list present, in the order sph, points, dem; the SPH–SPH list's
+    are followed by its phase groups' K_g (in ``groups.pair_groups`` order)."""
     if isinstance(nbrs, SceneNeighbors):
         return sum((capacities(x) for x in nbrs if x is not None), ())
-    return (int(nbrs.idx.shape[-1]), int(nbrs.cells.cell_capacity))
+    caps = (int(nbrs.idx.shape[-1]), int(nbrs.cells.cell_capacity))
+    if isinstance(nbrs, SphNeighbors):
+        caps = caps + tuple(group_capacities(nbrs).values())
+    return caps
 
 
 def allocate_at(cfg, state, caps: tuple) -> SceneNeighbors:
@@ -43,7 +48,12 @@ def allocate_at(cfg, state, caps: tuple) -> SceneNeighbors:
     def caps_kw():  # by keyword: allocate_sph / allocate_points take headroom before cell_capacity
         return dict(capacity=caps.pop(0), cell_capacity=caps.pop(0))
 
-    sph = allocate_sph(cfg, state.position, **caps_kw()) if cfg.n_sph else None
+    def sph_kw():
+        kw = caps_kw()
+        kw["group_capacity"] = {name: caps.pop(0) for name in group_names(cfg)}
+        return kw
+
+    sph = allocate_sph(cfg, state.position, **sph_kw()) if cfg.n_sph else None
     pts = allocate_points(cfg, state.position, _dem_position(state), **caps_kw()) if _needs_points(cfg) else None
     dem = allocate_dem(cfg, _dem_position(state), **caps_kw()) if cfg.dem_pair_contacts else None
     return SceneNeighbors(sph, pts, dem)
@@ -69,7 +79,8 @@ def reallocate(cfg, nbrs: SceneNeighbors, state, seen_states) -> SceneNeighbors:
     sph, pts, dem = nbrs
     if sph is not None:
         sph = (reallocate_sph(cfg, sph, state.position, [s.position for s in seen_states]) if bool(sph.overflow)
-               else allocate_sph(cfg, state.position, sph.idx.shape[1], cell_capacity=sph.cells.cell_capacity))
+               else allocate_sph(cfg, state.position, sph.idx.shape[1], cell_capacity=sph.cells.cell_capacity,
+                                 group_capacity=group_capacities(sph)))
     if pts is not None:
         pts = (reallocate_points(cfg, pts, state.position, _dem_position(state),
                                  [(s.position, _dem_position(s)) for s in seen_states]) if bool(pts.overflow)
@@ -86,4 +97,7 @@ def capacity_key(nbrs) -> tuple:
     """Static shapes of the lists (a new key means a recompile)."""
     if isinstance(nbrs, SceneNeighbors):
         return sum((capacity_key(x) for x in nbrs if x is not None), ())
-    return (nbrs.idx.shape, nbrs.cells.cell_capacity)
+    key = (nbrs.idx.shape, nbrs.cells.cell_capacity)
+    if isinstance(nbrs, SphNeighbors) and nbrs.groups:
+        key = key + (tuple((k, v.shape) for k, v in nbrs.groups.items()),)
+    return key

@@ -17,6 +17,7 @@ import numpy as np
 from ..kernels import SUPPORT
 from .capacity import CELL_HEADROOM, GROWTH, SPH_HEADROOM, _round_up, _wall_rows_need, wall_capacity
 from .compact import _compact
+from .groups import rebuild_groups
 from .lists import SPH_CELLS, SPH_ROWS, SPH_WALL_ROWS, SphNeighbors, _flag
 from .stale import _sph_list_stale
 
@@ -341,7 +342,9 @@ def _update_sph_strips(cfg, position, nbrs: SphNeighbors, axis_name=None) -> Sph
         idx, count, candidates = _build_sph(grid, position, capacity, cell_capacity)
         cell_over = jnp.any(candidates > cell_capacity)
         overflow = nbrs.overflow | _flag(cell_over, SPH_CELLS) | _strips_overflow(cfg, count, capacity)
-        return SphNeighbors(idx, StripCells(cell_over, cell_capacity), position, overflow, nbrs.rebuilds + 1)
+        groups, group_over = rebuild_groups(cfg, idx, nbrs.groups)
+        return SphNeighbors(idx, StripCells(cell_over, cell_capacity), position, overflow | group_over,
+                            nbrs.rebuilds + 1, groups)
 
     stale = _sph_list_stale(cfg, position, nbrs.reference, axis_name, static=_wall_range(cfg), wall_skin=grid.wall_skin)
     return jax.lax.cond(stale, rebuild, lambda _: nbrs, None)

@@ -67,8 +67,12 @@ def make(cfg):
     def fluid_finish(rows, sums):
         return sums[0], sums[1], rows["rho"] * sums[2]
 
+    groups = neighbors.group_names(cfg)
+    fluid_group = "fluid_solid" if "fluid_solid" in groups else None
+    solid_group = "solid_fluid" if "solid_fluid" in groups else None
+
     def stage(params, state, nbrs, rates):
-        idx = neighbors.sph_part(nbrs).idx
+        sph = neighbors.sph_part(nbrs)
         density = state.density
         prho = (fluid_pressure(params, density) / (density * density)).at[s0:s1].set(
             solid_pressure(params, density[s0:s1]) / (density[s0:s1] ** 2))
@@ -78,14 +82,18 @@ def make(cfg):
         for k, name in enumerate(("tau_xx", "tau_yy", "tau_xy")):
             cols.add(name, tau[:, k])
         f0, f1 = cfg.phases["fluid"]
+        # both passes read their phase-group sub-lists: the fluid rows' solid neighbours, the solid
+        # rows' fluid neighbours (neighbors.pair_groups), K_g slots instead of K
         fluid_pass = pairs.PairPass("interface_fluid_rows", ("fluid",), SOLID_PHASES,
-                                    bracket_terms(params.fluid, True), fluid_finish, row_fields=("rho", "prho", "tau"))
+                                    bracket_terms(params.fluid, True), fluid_finish, row_fields=("rho", "prho", "tau"),
+                                    group=fluid_group)
         solid_pass = pairs.PairPass("interface_solid_rows", solid_rows, ("fluid",),
-                                    bracket_terms(params.fluid, False), row_fields=("rho", "prho", "tau"))
+                                    bracket_terms(params.fluid, False), row_fields=("rho", "prho", "tau"),
+                                    group=solid_group)
         fx, fy, drho_f = pairs.run_pass(cfg, kernel, fluid_pass, cols,
-                                        {"rho": density[f0:f1], "prho": prho[f0:f1], "tau": tau[f0:f1]}, idx)
+                                        {"rho": density[f0:f1], "prho": prho[f0:f1], "tau": tau[f0:f1]}, sph)
         sx, sy, heat_s = pairs.run_pass(cfg, kernel, solid_pass, cols,
-                                        {"rho": density[s0:s1], "prho": prho[s0:s1], "tau": tau[s0:s1]}, idx)
+                                        {"rho": density[s0:s1], "prho": prho[s0:s1], "tau": tau[s0:s1]}, sph)
         rates = rates.add_acc("fluid", jnp.stack([fx, fy], axis=1)).add_drho("fluid", drho_f)
         rates = rates.add_acc_rows(cfg, (s0, s1), jnp.stack([sx, sy], axis=1))
         return rates.replace(solid=rates.solid._replace(heat_rate=rates.solid.heat_rate + heat_s))

@@ -32,6 +32,7 @@ def make(cfg):
     r0, r1 = cfg.phases["rigid"]
     with_fluid = fm is not None and cfg.n_fluid > 0
     pressure_fn = make_pressure(cfg) if with_fluid else None
+    fluid_group = "rigid_fluid" if "rigid_fluid" in neighbors.group_names(cfg) else None
 
     def fluid_terms(fp):
         c0 = fp.eos.c0
@@ -59,7 +60,8 @@ def make(cfg):
 
     def stage(params, state, nbrs, rates):
         rs = state.rigid
-        idx = neighbors.sph_part(nbrs).idx
+        sph = neighbors.sph_part(nbrs)
+        idx = sph.idx
         x_j, v_j = state.position[r0:r1], state.velocity[r0:r1]
         zero_j = jnp.zeros((cfg.n_rigid,), x_j.dtype)
         loads = BodyLoads(jnp.zeros_like(rs.velocity), jnp.zeros_like(rs.omega))
@@ -69,9 +71,10 @@ def make(cfg):
             p_rho2 = pressure_fn(params, density) / (density * density)
             cols = pairs.Columns(cfg, state.position, state.velocity, state.mass)
             cols.add("rho", density, 1.0).add("prho", p_rho2)
+            # the rigid rows' fluid neighbours from their phase-group sub-list (neighbors.pair_groups)
             rigid_pass = pairs.PairPass("rigid_fluid_rows", ("rigid",), ("fluid",), fluid_terms(params.fluid), finish,
-                                        row_fields=("rho", "prho"))
-            out = pairs.run_pass(cfg, kernel, rigid_pass, cols, {"rho": density[r0:r1], "prho": p_rho2[r0:r1]}, idx)
+                                        row_fields=("rho", "prho"), group=fluid_group)
+            out = pairs.run_pass(cfg, kernel, rigid_pass, cols, {"rho": density[r0:r1], "prho": p_rho2[r0:r1]}, sph)
             acc_j = jnp.stack(out[:dim], axis=1)
             fluid_force, torque = rigid.body_loads(rs, x_j, state.mass[r0:r1, None] * acc_j, zero_j, cfg.n_bodies)
             loads = BodyLoads(loads.force + fluid_force, torque)
