@@ -44,7 +44,35 @@ CHILD = textwrap.dedent("""
     rhs2 = physics.make_rhs(cfg2)
     jaxpr2 = str(jax.make_jaxpr(jax.jit(rhs2))(params2, moved, nbrs2))
     rates2 = jax.jit(rhs2)(params2, moved, nbrs2)
-    print(json.dumps({"devices": len(jax.devices()), "sharded": "shard_map" in jaxpr, "n_fluid": cfg.n_fluid,
+
+    # phase-group sub-lists through the split: the water-on-slab interface passes (fluid rows' solid
+    # neighbours, solid rows' fluid neighbours) in blocks of 32 rows, at random velocities; and
+    # map_rows over a sub-list of an odd row count (the last part moved back to end at its last row)
+    import os
+    sys.path.insert(0, os.environ["JAXSPH_TESTS_DIR"])
+    from test_fluid_solid import water_on_slab
+    pairs.PAIR_BLOCK = 32
+    cfg3, params3, state3 = water_on_slab()
+    state3, nbrs3 = integrate.prepare(cfg3, params3, state3)
+    moved3 = state3._replace(velocity=0.3 * jnp.sin(11.0 * jnp.arange(state3.velocity.size)).reshape(
+        state3.velocity.shape))
+    rhs3 = physics.make_rhs(cfg3)
+    jaxpr3 = str(jax.make_jaxpr(jax.jit(rhs3))(params3, moved3, nbrs3))
+    rates3 = jax.jit(rhs3)(params3, moved3, nbrs3)
+    sub = nbrs3.sph.groups["fluid_solid"][:-1]
+    col = jnp.arange(cfg3.n_sph + 1, dtype=jnp.float64)
+
+    def odd_fn(args, idx):
+        return (args[0] + jnp.sum(pairs.take(col, idx), axis=1),)
+
+    with pairs.split_rows():
+        odd_fun = jax.jit(lambda a, i: pairs.map_rows(odd_fn, (a,), i, 16, rows=(0, i.shape[0])))
+        odd_jaxpr = str(jax.make_jaxpr(odd_fun)(jnp.ones(sub.shape[0]), sub))
+        odd = odd_fun(jnp.ones(sub.shape[0]), sub)
+    print(json.dumps({"interface_sharded": "shard_map" in jaxpr3, "slab_acc": rates3.acceleration.tolist(),
+                      "slab_drho": rates3.density_rate.tolist(), "odd_sharded": "shard_map" in odd_jaxpr,
+                      "odd_rows": int(sub.shape[0]), "odd": odd[0].tolist(),
+                      "odd_want": (1.0 + jnp.sum(col[sub], axis=1)).tolist(),"devices": len(jax.devices()), "sharded": "shard_map" in jaxpr, "n_fluid": cfg.n_fluid,
                       "position": out.position.tolist(), "density": out.density.tolist(), "grad": grad.tolist(),
                       "solid_sharded": "shard_map" in jaxpr2, "solid_acc": rates2.acceleration.tolist(),
                       "stress_rate": rates2.solid.stress_rate.tolist(),
@@ -57,6 +85,10 @@ def _run(devices):
     flags = [f for f in env.get("XLA_FLAGS", "").split() if not f.startswith("--xla_force_host_platform_device_count")]
     env["XLA_FLAGS"] = " ".join(flags + [f"--xla_force_host_platform_device_count={devices}"])
     env["JAX_PLATFORMS"] = "cpu"
+    tests = os.path.dirname(os.path.abspath(__file__))
+    env["JAXSPH_TESTS_DIR"] = tests
+    # the child imports this checkout's jaxsph (pytest's pythonpath does not reach a subprocess)
+    env["PYTHONPATH"] = os.pathsep.join([os.path.dirname(tests)] + [p for p in [env.get("PYTHONPATH")] if p])
     res = subprocess.run([sys.executable, "-c", CHILD], env=env, capture_output=True, text=True, timeout=600)
     assert res.returncode == 0, res.stderr[-3000:]
     return json.loads(res.stdout.strip().splitlines()[-1])
@@ -86,6 +118,22 @@ def test_solid_and_rigid_stages_split_and_agree_with_one(one_and_two):
         a, b = np.asarray(one[field]), np.asarray(two[field])
         assert np.max(np.abs(a)) > 0, field
         np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-12 * np.max(np.abs(a)), err_msg=field)
+
+
+def test_group_passes_split_and_agree_with_one(one_and_two):
+    """The interface passes read their phase-group sub-lists ([R_g, K_g], rows from 0) through the
+    row split (water on slab, blocks of 32 rows) and agree with one device; map_rows over a
+    sub-list of an odd row count splits too (its last part moved back to end at the last row)
+    and gives every row exactly once."""
+    one, two = one_and_two
+    assert not one["interface_sharded"] and two["interface_sharded"]
+    for field in ("slab_acc", "slab_drho"):
+        a, b = np.asarray(one[field]), np.asarray(two[field])
+        assert np.max(np.abs(a)) > 0, field
+        np.testing.assert_allclose(b, a, rtol=1e-12, atol=1e-12 * np.max(np.abs(a)), err_msg=field)
+    assert two["odd_sharded"] and two["odd_rows"] % 2 == 1
+    for run in (one, two):
+        np.testing.assert_array_equal(np.asarray(run["odd"]), np.asarray(run["odd_want"]))
 
 
 def test_gradient_through_the_split_rows_matches_one_device(one_and_two):
