@@ -522,7 +522,8 @@ def brute_group_pairs(pos, cfg, name):
         keep[lo:hi] = True
     pos = np.asarray(pos)
     d2 = np.sum((pos[a:b, None, :] - pos[None, :, :]) ** 2, axis=-1)
-    i, j = np.nonzero((d2 < cfg.cutoff ** 2) & keep[None, :] & (np.arange(len(pos))[None, :] != np.arange(a, b)[:, None]))
+    other = np.arange(len(pos))[None, :] != np.arange(a, b)[:, None]
+    i, j = np.nonzero((d2 < cfg.cutoff ** 2) & keep[None, :] & other)
     return set(zip(i.tolist(), j.tolist()))
 
 
@@ -548,11 +549,13 @@ def test_phase_groups_are_declared_from_the_scene(dam_break_small):
         assert neighbors.pair_groups(scenes.build(scene, **kw)[0]) == ()
 
 
-def test_group_sub_lists_hold_exactly_the_group_pairs():
+@pytest.mark.parametrize("builder", ["strips", "jax_md"])
+def test_group_sub_lists_hold_exactly_the_group_pairs(builder):
     """Each sub-list holds, per row, exactly the row's neighbours of the group's phases (brute
     force), in the main list's slot order, right after allocation and after a jit Verlet rebuild
-    at moved positions; K_g is well below K."""
+    at moved positions, with either SPH–SPH builder; K_g is below K."""
     cfg, _, state = _slab()
+    cfg = cfg.replace(sph_search=builder)
     n = cfg.n_sph
     pos = np.asarray(state.position)
     rng = np.random.default_rng(11)

@@ -105,3 +105,45 @@ def test_the_interface_stage_alone_conserves_momentum():
     scale = np.abs(m[f0:f1, None] * np.asarray(acc_f)).sum() + np.abs(m[s0:s1, None] * np.asarray(acc_s)).sum()
     assert scale > 0
     assert np.abs(mom).max() < 1e-12 * scale, (mom, scale)
+
+
+def _group_scenes():
+    from test_fluid_solid import water_on_slab
+    from test_rigid import rigid_disk_in_water
+
+    cfg, _, state = water_on_slab()
+    cfg_r, _, state_r = rigid_disk_in_water(walls=True, gravity=True, speed=0.5)
+    return [(cfg, state), (cfg_r, state_r)]
+
+
+def test_a_pass_on_its_group_sub_list_sums_what_the_main_list_does():
+    """For every phase group of water on a slab and of a rigid disk in water (fluid_solid,
+    solid_fluid, rigid_fluid): a pass with the group reads [R_g, K_g] < K slots and gives the same
+    Σ m_b (W_ab, v_ab·∇W_ab) as the pass over the main list, to round-off (float64, blocks of 64 with
+    a tail); without the SphNeighbors it names the missing group."""
+    names = set()
+    for cfg, state in _group_scenes():
+        nbrs = neighbors.allocate(cfg, state).sph
+        kernel = get_kernel(cfg.kernel)
+        vel = state.velocity + 0.1 * np.sin(np.arange(state.velocity.size)).reshape(state.velocity.shape)
+        cols = pairs.Columns(cfg, state.position, vel, state.mass)
+
+        def terms(blk):
+            return [blk.m_b * kernel.w(blk.geom.r2, cfg.h, cfg.dim),
+                    blk.m_b * pairs.dot(blk.dv, blk.geom.dx) * blk.geom.grad]
+
+        for name, rows, nbr_phases in neighbors.pair_groups(cfg):
+            names.add(name)
+            assert nbrs.groups[name].shape[1] < nbrs.idx.shape[1]
+            rows = tuple(p for p in rows if p in cfg.phases)
+            main = pairs.PairPass("main", rows, nbr_phases, terms, block=64)
+            sub = pairs.PairPass("sub", rows, nbr_phases, terms, block=64, group=name)
+            want = jax.jit(lambda nb, pp=main: pairs.run_pass(cfg, kernel, pp, cols, {}, nb))(nbrs.idx)
+            got = jax.jit(lambda nb, pp=sub: pairs.run_pass(cfg, kernel, pp, cols, {}, nb))(nbrs)
+            for w, g in zip(want, got):
+                w, g = np.asarray(w), np.asarray(g)
+                assert np.max(np.abs(w)) > 0, name
+                np.testing.assert_allclose(g, w, rtol=1e-12, atol=1e-13 * np.max(np.abs(w)), err_msg=name)
+            with pytest.raises(ValueError, match=f"no neighbour group '{name}'"):
+                pairs.run_pass(cfg, kernel, sub, cols, {}, nbrs.idx)
+    assert names == {"fluid_solid", "solid_fluid", "rigid_fluid"}
