@@ -36,14 +36,15 @@ holds compacted ``[R_g, K_g]`` lists of exactly those neighbours, rebuilt with t
 Modules: ``compact`` (row compaction shared by every search), ``cells`` (the jax-md cell-list
 query; the only importer of ``jax_md.partition``), ``strips`` (the SPH–SPH strip builder and the
 wall-skin split), ``jax_md_sph`` (the alternative SPH–SPH builder), ``sph`` (the SPH–SPH entry
-points), ``points``, ``dem``, ``stale`` (when a list must be rebuilt), ``groups`` (the phase-group sub-lists), ``capacity``, ``lists``
+points), ``points``, ``dem``, ``stale`` (when a list must be rebuilt), ``groups`` (the phase-group
+sub-lists), ``capacity``, ``lists``
 (the list types and overflow bits), ``overflow`` (overflowed, describe_overflow), ``scene``.
 """
 from .capacity import CELL_HEADROOM, K_MULTIPLE, occupancy, wall_capacity
 from .groups import group_names, group_rows, pair_groups
 from .dem import allocate_dem, reallocate_dem, update_dem
-from .lists import (DEM_CELLS, DEM_ROWS, POINT_CELLS, POINT_ROWS, SPH_CELLS, SPH_GROUP_ROWS, SPH_ROWS, SPH_WALL_ROWS, DemNeighbors,
-                    PointNeighbors, SceneNeighbors, SphNeighbors)
+from .lists import (DEM_CELLS, DEM_ROWS, POINT_CELLS, POINT_ROWS, SPH_CELLS, SPH_GROUP_ROWS, SPH_ROWS, SPH_WALL_ROWS,
+                    DemNeighbors, PointNeighbors, SceneNeighbors, SphNeighbors)
 from .points import allocate_points, reallocate_points, update_points
 from .overflow import describe_overflow, overflow_code, overflowed
 from .scene import allocate, allocate_at, capacities, capacity_key, reallocate, sph_part, update
@@ -55,7 +56,8 @@ __all__ = [
     "SPH_ROWS", "SPH_WALL_ROWS", "SPH_CELLS", "SPH_GROUP_ROWS", "POINT_ROWS", "POINT_CELLS", "DEM_ROWS", "DEM_CELLS",
     "DemNeighbors", "PointNeighbors", "SceneNeighbors", "SphNeighbors", "StripCells",
     "allocate", "allocate_at", "allocate_dem", "allocate_points", "allocate_sph", "capacities",
-    "capacity_key", "describe_overflow", "group_names", "group_rows", "pair_groups", "occupancy", "overflow_code", "overflowed", "reallocate",
+    "capacity_key", "describe_overflow", "group_names", "group_rows", "pair_groups", "occupancy", "overflow_code",
+    "overflowed", "reallocate",
     "reallocate_dem", "reallocate_points", "reallocate_sph", "sph_part", "update", "update_dem",
     "update_points", "update_sph", "wall_capacity",
 ]

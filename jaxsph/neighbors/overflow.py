@@ -13,8 +13,8 @@ from .cells import _self_list_need_at
 from .dem import _dem_search
 from .jax_md_sph import _jax_md_needs
 from .groups import group_capacities, pair_groups
-from .lists import (DEM_CELLS, DEM_ROWS, POINT_CELLS, POINT_ROWS, SPH_CELLS, SPH_GROUP_ROWS, SPH_ROWS, SPH_WALL_ROWS, DemNeighbors,
-                    PointNeighbors, SceneNeighbors, SphNeighbors)
+from .lists import (DEM_CELLS, DEM_ROWS, POINT_CELLS, POINT_ROWS, SPH_CELLS, SPH_GROUP_ROWS, SPH_ROWS, SPH_WALL_ROWS,
+                    DemNeighbors, PointNeighbors, SceneNeighbors, SphNeighbors)
 from .points import _point_needs
 from .sph import group_needs_at
 from .strips import _strip_needs
