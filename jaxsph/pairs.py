@@ -388,10 +388,14 @@ def pass_list(cfg, pp: PairPass, nbrs):
     if not groups or pp.group not in groups:
         raise ValueError(f"pair pass {pp.name}: no neighbour group {pp.group!r} in this list "
                          f"(groups: {tuple(groups or ())}); pass the SphNeighbors, not its idx")
-    sub = groups[pp.group]
-    if sub.shape[0] != stop - start:
-        raise ValueError(f"pair pass {pp.name}: group {pp.group!r} has {sub.shape[0]} rows, the pass {stop - start}")
-    return sub, (0, stop - start)
+    from . import neighbors
+
+    _, g_rows, g_phases = next(g for g in neighbors.pair_groups(cfg) if g[0] == pp.group)
+    missing = [p for p in pp.neighbours if p in cfg.phases and p not in g_phases]
+    if cfg.phase_range(*g_rows) != (start, stop) or missing:
+        raise ValueError(f"pair pass {pp.name} (rows {pp.rows}, neighbours {pp.neighbours}): group {pp.group!r} "
+                         f"has rows {g_rows} and neighbours {g_phases}")
+    return groups[pp.group], (0, stop - start)
 
 
 def run_pass(cfg, kernel, pp: PairPass, columns: Columns, row_values: dict, nbrs):

@@ -147,3 +147,20 @@ def test_a_pass_on_its_group_sub_list_sums_what_the_main_list_does():
             with pytest.raises(ValueError, match=f"no neighbour group '{name}'"):
                 pairs.run_pass(cfg, kernel, sub, cols, {}, nbrs.idx)
     assert names == {"fluid_solid", "solid_fluid", "rigid_fluid"}
+
+
+def test_a_pass_must_match_its_group():
+    """A pass naming a group with other rows, or with neighbour phases the group does not hold, is
+    refused at trace time."""
+    cfg, state = _group_scenes()[0]
+    nbrs = neighbors.allocate(cfg, state).sph
+    kernel = get_kernel(cfg.kernel)
+    cols = pairs.Columns(cfg, state.position, state.velocity, state.mass)
+
+    def terms(blk):
+        return [blk.m_b]
+
+    for rows, nbr in ((("fluid",), ("fluid",)), (("solid", "support"), ("solid", "support"))):
+        pp = pairs.PairPass("bad", rows, nbr, terms, group="fluid_solid")
+        with pytest.raises(ValueError, match="group 'fluid_solid' has rows"):
+            pairs.run_pass(cfg, kernel, pp, cols, {}, nbrs)
