@@ -98,7 +98,7 @@ def make_stage_rates(cfg, names=None):
     return fn
 
 
-def _dem_rates(cfg, rates: StageRates, state) -> DemRates:
+def _dem_rates(rates: StageRates, state) -> DemRates:
     d, loads, sh = state.dem, rates.dem, rates.shared
     force = loads.force
     return DemRates(loads.acceleration, loads.angular_acceleration, sh["wall_spring"], sh["pair_spring"],
@@ -124,7 +124,7 @@ def make_rhs(cfg):
     def rhs(params, state, nbrs) -> Rates:
         rates = stage_rates(params, state, nbrs)
         if cfg.physics.dem is not None:
-            rates = rates.share(dem_rates=_dem_rates(cfg, rates, state))
+            rates = rates.share(dem_rates=_dem_rates(rates, state))
         if cfg.physics.rigid is not None:
             rates = rates.share(rigid_rates=_rigid_rates(rates))
         return assemble(cfg, rates, state)

@@ -94,44 +94,42 @@ class StageRates:
     def share(self, **values) -> "StageRates":
         return self.replace(shared={**self.shared, **values})
 
+    def _add(self, field: str, phase, value) -> "StageRates":
+        """``value`` added to (or, for a phase without an entry, set as) the rate ``field``
+        ("acc" or "drho") of ``phase``."""
+        rates = dict(getattr(self, field))
+        rates[phase] = value if phase not in rates else rates[phase] + value
+        return self.replace(**{field: rates})
+
+    def _add_rows(self, field: str, cfg, rows, value, phases=None) -> "StageRates":
+        """:meth:`_add` of ``value`` [R, ...] of the SPH rows ``rows`` = (start, stop) to every
+        phase inside them (or only to ``phases``); a phase only partly inside gets zeros elsewhere."""
+        out = self
+        start, _ = rows
+        for name, (a, b) in cfg.phases.items():
+            if phases is not None and name not in phases:
+                continue
+            lo, hi = max(a, rows[0]), min(b, rows[1])
+            if lo < hi:
+                part = value[lo - start:hi - start]
+                out = out._add(field, name, part if (lo, hi) == (a, b) else
+                               jnp.zeros((b - a,) + value.shape[1:], value.dtype).at[lo - a:hi - a].set(part))
+        return out
+
     def add_acc(self, phase, value) -> "StageRates":
-        acc = dict(self.acc)
-        acc[phase] = value if phase not in acc else acc[phase] + value
-        return self.replace(acc=acc)
+        return self._add("acc", phase, value)
 
     def add_drho(self, phase, value) -> "StageRates":
-        drho = dict(self.drho)
-        drho[phase] = value if phase not in drho else drho[phase] + value
-        return self.replace(drho=drho)
+        return self._add("drho", phase, value)
 
     def add_acc_rows(self, cfg, rows, value, phases=None) -> "StageRates":
         """Add ``value`` [R, d] of the SPH rows ``rows`` = (start, stop) to every phase inside
         them (or only to ``phases``); a whole-array value uses rows = (0, N)."""
-        out = self
-        start, _ = rows
-        for name, (a, b) in cfg.phases.items():
-            if phases is not None and name not in phases:
-                continue
-            lo, hi = max(a, rows[0]), min(b, rows[1])
-            if lo < hi:
-                part = value[lo - start:hi - start]
-                out = out.add_acc(name, part if (lo, hi) == (a, b) else
-                                  jnp.zeros((b - a,) + value.shape[1:], value.dtype).at[lo - a:hi - a].set(part))
-        return out
+        return self._add_rows("acc", cfg, rows, value, phases)
 
     def add_drho_rows(self, cfg, rows, value, phases=None) -> "StageRates":
         """As :meth:`add_acc_rows` for the density rate [R]."""
-        out = self
-        start, _ = rows
-        for name, (a, b) in cfg.phases.items():
-            if phases is not None and name not in phases:
-                continue
-            lo, hi = max(a, rows[0]), min(b, rows[1])
-            if lo < hi:
-                part = value[lo - start:hi - start]
-                out = out.add_drho(name, part if (lo, hi) == (a, b) else
-                                   jnp.zeros((b - a,), value.dtype).at[lo - a:hi - a].set(part))
-        return out
+        return self._add_rows("drho", cfg, rows, value, phases)
 
 
 # pytrees, so a jitted function may return them (stage profiles, tests)
