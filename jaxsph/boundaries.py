@@ -11,6 +11,7 @@ so an emptying wall never pulls fluid onto itself with negative pressure.
 from __future__ import annotations
 
 import jax.numpy as jnp
+import numpy as np
 
 
 def clamp_wall_density(cfg, density, params):
@@ -20,3 +21,123 @@ def clamp_wall_density(cfg, density, params):
         return density
     a, b = cfg.wall_range
     return density.at[a:b].set(jnp.maximum(density[a:b], params.fluid.eos.rho0))
+
+
+# ---- the jet's inlet and outlets (config.InletModel, docs/design.md §10) ----------------------
+
+def inlet_axes(model):
+    """(c, e, t): the inlet centre [2], the unit inflow direction e [2] and the lateral unit vector
+    t = (−e_y, e_x) [2], as numpy float64."""
+    c = np.asarray(model.centre, np.float64)
+    e = np.asarray(model.direction, np.float64)
+    return c, e, np.array([-e[1], e[0]])
+
+
+def lateral_offsets(model, dx):
+    """[columns] lateral offsets of the buffer lattice's columns across the jet [m]."""
+    return (np.arange(model.columns) + 0.5 - 0.5 * model.columns) * dx
+
+
+def buffer_lattice(model, dx, rows=None):
+    """Positions [rows × columns, 2] of a full buffer (row k at s = (k + ½) dx upstream of the
+    inlet plane, row-major), numpy float64 (host; the scene's initial buffer)."""
+    c, e, t = inlet_axes(model)
+    rows = model.buffer_rows if rows is None else rows
+    s = (np.arange(rows) + 0.5) * dx
+    lat = lateral_offsets(model, dx)
+    return (c[None, None, :] - s[:, None, None] * e + lat[None, :, None] * t).reshape(-1, 2)
+
+
+def parking_sites(model, dx, n):
+    """Parking site [n, 2] of each of the pool's n slots (host, numpy)."""
+    (x0, y0), per_row = model.parking
+    i = np.arange(n)
+    return np.stack([x0 + dx * (i % per_row), y0 + dx * (i // per_row)], axis=1).astype(np.float64)
+
+
+def pool_step(cfg, params, pool, position, velocity, density, mass, acceleration, density_rate):
+    """The pool's role changes at the end of a step, over the fluid rows (all arrays [P, ...]).
+
+    1. Buffer slots keep the prescribed inflow state: v = V e, a = 0, ρ̄ = ρ0, Dρ̄/Dt = 0 (their
+       rates are computed as neighbours need them, never integrated).
+    2. A buffer slot at or past the inlet plane (s = (c − x)·e <= 0) becomes free (inflow).
+    3. A free slot past an outlet ((x − p)·n > 0) is parked (outflow): mass 0, a = 0, ρ̄ = ρ0; it
+       keeps its velocity (ballistic, so outflowing slots do not pile up at the plane) and is held
+       inside the search box.
+    4. Refill: once the buffer has advanced ``refill_rows`` rows, the parked slots (in slot order)
+       fill the lattice rows upstream of its last row, continuing its spacing; the other parked
+       slots go to their parking sites at rest. Too few parked slots: the rows are filled as far as
+       they go and ``pool_ok`` is False (ERR_POOL).
+
+    Returns (pool, position, velocity, density, mass, acceleration, density_rate, pool_ok)."""
+    from .state import BUFFER, FREE, PARKED
+
+    model = cfg.physics.inlet
+    dx = cfg.dx
+    dtype = position.dtype
+    c_np, e_np, t_np = inlet_axes(model)
+    c, e, t = (jnp.asarray(a, dtype) for a in (c_np, e_np, t_np))
+    speed = jnp.asarray(params.inlet.speed, dtype)
+    rho0 = jnp.asarray(params.fluid.eos.rho0, dtype)
+    role = pool.role
+    mass_in = mass
+    s = (c - position) @ e  # upstream distance from the inlet plane [P]
+
+    crossed = (role == BUFFER) & (s <= 0.0)
+    role = jnp.where(crossed, FREE, role)
+    left = jnp.zeros_like(crossed)
+    for p, n in model.outlets:
+        left = left | ((position - jnp.asarray(p, dtype)) @ jnp.asarray(n, dtype) > 0.0)
+    outflow = (role == FREE) & left
+    role = jnp.where(outflow, PARKED, role)
+
+    # 4. refill (a select over the pool, no branch: O(P) per step)
+    buffer = role == BUFFER
+    s_top = jnp.max(jnp.where(buffer, s, -0.5 * dx))  # an empty buffer restarts from the plane
+    top = (model.buffer_rows - 0.5) * dx
+    rows_free = jnp.floor((top - s_top) / dx + 1e-3).astype(jnp.int32)
+    refill = rows_free >= model.refill_rows
+    n_need = jnp.where(refill, rows_free, 0) * model.columns
+    parked = role == PARKED
+    rank = jnp.cumsum(parked, dtype=jnp.int32) - 1
+    fill = parked & (rank < n_need)
+    pool_ok = jnp.sum(parked, dtype=jnp.int32) >= n_need
+    row = (rank // model.columns + 1).astype(dtype)
+    lat = jnp.asarray(lateral_offsets(model, dx), dtype)[jnp.clip(rank, 0) % model.columns]
+    new_pos = c - (s_top + row * dx)[:, None] * e + lat[:, None] * t
+    role = jnp.where(fill, BUFFER, role)
+    go_home = refill & parked & ~fill
+    home = jnp.asarray(parking_sites(model, dx, role.shape[0]), dtype)
+    position = jnp.where(fill[:, None], new_pos, jnp.where(go_home[:, None], home, position))
+
+    buffer = role == BUFFER
+    parked = role == PARKED
+    jet = speed * e
+    box = jnp.asarray(cfg.box, dtype)
+    position = jnp.where(parked[:, None], jnp.clip(position, 0.0, box * (1.0 - 1e-6)), position)
+    velocity = jnp.where(buffer[:, None], jet, jnp.where(go_home[:, None], 0.0, velocity))
+    acceleration = jnp.where((buffer | parked)[:, None], 0.0, acceleration)
+    density = jnp.where(buffer | parked, rho0, density)
+    density_rate = jnp.where(buffer | parked, 0.0, density_rate)
+    mass = jnp.where(parked, 0.0, jnp.where(fill, pool.slot_mass, mass))
+    pool = pool._replace(role=role, inflow=pool.inflow + jnp.sum(crossed, dtype=jnp.int32),
+                         outflow=pool.outflow + jnp.sum(outflow, dtype=jnp.int32),
+                         inflow_mass=pool.inflow_mass + jnp.sum(jnp.where(crossed, mass_in, 0.0)),
+                         outflow_mass=pool.outflow_mass + jnp.sum(jnp.where(outflow, mass_in, 0.0)))
+    return pool, position, velocity, density, mass, acceleration, density_rate, pool_ok
+
+
+def pool_counts(pool, fluid_mass) -> dict:
+    """Per-frame accounting of a pool (jit-safe; ``fluid_mass`` [P] the fluid rows' State.mass):
+    slots in each role, the inflow and outflow counts and masses since t = 0, and the in-domain
+    mass Σ m over the free slots. inflow − outflow − Δ(in-domain) = 0: exactly in the counts, to
+    round-off in the masses."""
+    from .state import BUFFER, FREE, PARKED
+
+    free = pool.role == FREE
+    return {"pool_free": jnp.sum(free, dtype=jnp.int32),
+            "pool_buffer": jnp.sum(pool.role == BUFFER, dtype=jnp.int32),
+            "pool_parked": jnp.sum(pool.role == PARKED, dtype=jnp.int32),
+            "pool_inflow": pool.inflow, "pool_outflow": pool.outflow,
+            "domain_mass": jnp.sum(jnp.where(free, fluid_mass, 0.0)), "inflow_mass": pool.inflow_mass,
+            "outflow_mass": pool.outflow_mass}

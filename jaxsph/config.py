@@ -249,6 +249,75 @@ class RigidModel:
     solid_friction_cap: bool = False
 
 
+INLET_ROLES = ("free", "buffer", "parked")  # State.pool.role codes 0, 1, 2 (docs/design.md §10)
+
+
+def _check_plane(field_name, plane):
+    try:
+        (px, py), (nx, ny) = plane
+        ok = all(math.isfinite(float(v)) for v in (px, py, nx, ny))
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise ValueError(f"{field_name} = {plane!r}: must be ((px, py), (nx, ny)) with finite numbers")
+    norm = math.hypot(float(nx), float(ny))
+    if abs(norm - 1.0) > 1e-9:
+        raise ValueError(f"{field_name}: normal {(nx, ny)} has length {norm:.6g}; must be a unit vector")
+
+
+@dataclass(frozen=True)
+class InletModel:
+    """A jet entering through an inlet plane and leaving through outlets, with fixed array shapes
+    (docs/design.md §10; ``boundaries.py``). The fluid phase is a pool of slots, each with a role
+    in ``State.pool.role``: ``free`` fluid, ``buffer`` (upstream of the inlet plane, moving with the
+    prescribed jet velocity V = ``params.inlet.speed`` along ``direction`` at ρ0, seen by the fluid
+    as neighbours, its own rates not integrated) or ``parked`` (mass 0: it takes part in no sum).
+
+    centre:      (x, y) the jet's axis on the inlet plane [m]
+    direction:   unit vector of the inflow (into the domain)
+    width:       jet width b [m]; the buffer lattice has ``columns`` columns of spacing dx across it
+    columns:     slots per buffer row (b = columns × dx)
+    buffer_rows: rows of a full buffer, at s = (k + ½) dx upstream of the plane, k < buffer_rows;
+                 (buffer_rows − refill_rows − ½) dx must cover the kernel support 2h
+    refill_rows: the buffer is topped up (parked slots placed on new rows upstream) once it has
+                 advanced this many rows: that step moves slots by more than the skin, so the
+                 next neighbour update rebuilds (one rebuild per refill_rows dx / (V Δt) steps)
+    outlets:     half-planes ((px, py), (nx, ny)), n pointing out of the domain: a free slot with
+                 (x − p)·n > 0 has left and is parked
+    parking:     ((x0, y0), per_row): slot i's parking site is (x0, y0) + dx (i mod per_row,
+                 i div per_row), a lattice away from the flow inside the search box
+    """
+
+    centre: tuple
+    direction: tuple
+    width: float
+    columns: int
+    buffer_rows: int
+    refill_rows: int = 4
+    outlets: tuple = ()
+    parking: tuple = ((0.0, 0.0), 1)
+
+    def __post_init__(self):
+        _check_plane("inlet.(centre, direction)", (self.centre, self.direction))
+        _check_positive("inlet.width", self.width)
+        for name in ("columns", "buffer_rows", "refill_rows"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and v >= 1):
+                raise ValueError(f"inlet.{name} = {v!r}: must be an integer >= 1")
+        if self.refill_rows >= self.buffer_rows:
+            raise ValueError(f"inlet.refill_rows = {self.refill_rows}: must be < inlet.buffer_rows = "
+                             f"{self.buffer_rows}")
+        for k, plane in enumerate(self.outlets):
+            _check_plane(f"inlet.outlets[{k}]", plane)
+        try:
+            (x0, y0), per_row = self.parking
+            ok = math.isfinite(float(x0)) and math.isfinite(float(y0)) and isinstance(per_row, int) and per_row >= 1
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:
+            raise ValueError(f"inlet.parking = {self.parking!r}: must be ((x0, y0), per_row) with per_row >= 1")
+
+
 @dataclass(frozen=True)
 class Physics:
     """The physics a scene declares; a sub-model that is ``None`` never reaches the compiled program."""
@@ -260,8 +329,14 @@ class Physics:
     coupling: Optional[CouplingModel] = None
     solid: Optional[SolidModel] = None
     rigid: Optional[RigidModel] = None
+    inlet: Optional[InletModel] = None
 
     def __post_init__(self):
+        if self.inlet is not None:
+            if not isinstance(self.inlet, InletModel):
+                raise ValueError(f"physics.inlet: must be an InletModel or None, got {type(self.inlet).__name__}")
+            if self.fluid is None:
+                raise ValueError("physics.inlet: needs physics.fluid (the pool is the fluid phase)")
         if self.rigid is not None and not isinstance(self.rigid, RigidModel):
             raise ValueError(f"physics.rigid: must be a RigidModel or None, got {type(self.rigid).__name__}")
         if self.solid is not None and not isinstance(self.solid, SolidModel):
@@ -360,9 +435,6 @@ class SceneConfig:
                 raise ValueError("n_solid + n_support = 0: a scene with physics.solid needs solid particles")
             if self.dim != 2:
                 raise ValueError(f"dim = {self.dim}: the solid is 2D plane strain in this release (dim must be 2)")
-            if self.physics.coupling is not None:
-                raise ValueError("physics.coupling with physics.solid: coupled SPH–DEM scenes with a solid are not "
-                                 "implemented yet")
         if (self.n_rigid > 0) != (self.physics.rigid is not None):
             raise ValueError(f"n_rigid = {self.n_rigid} with physics.rigid = {self.physics.rigid!r}: rigid SPH "
                              "particles and a RigidModel come together")
@@ -376,6 +448,20 @@ class SceneConfig:
                                  "are not implemented yet")
         elif self.n_bodies:
             raise ValueError(f"n_bodies = {self.n_bodies} without physics.rigid")
+        if self.physics.inlet is not None:
+            inl = self.physics.inlet
+            if self.dim != 2:
+                raise ValueError(f"dim = {self.dim}: the inlet is 2D in this release (dim must be 2)")
+            if self.n_fluid < inl.columns * inl.buffer_rows:
+                raise ValueError(f"n_fluid = {self.n_fluid}: the inlet's pool needs at least a full buffer of "
+                                 f"{inl.columns} x {inl.buffer_rows} = {inl.columns * inl.buffer_rows} slots")
+            # just before a refill the upstream row is at s >= (buffer_rows - refill_rows - 1/2) dx: a free slot
+            # at the plane must still see a full kernel support 2h of buffer
+            support = (inl.buffer_rows - inl.refill_rows - 0.5) * self.dx
+            if support < SUPPORT * self.h * (1.0 - 1e-9):
+                raise ValueError(f"inlet.buffer_rows = {inl.buffer_rows}: (buffer_rows - refill_rows - 1/2) dx = "
+                                 f"{support:.4g} m must be >= 2h = {SUPPORT * self.h:.4g} m (a full kernel support "
+                                 "upstream of the inlet plane at every step)")
         if self.physics.dem is not None:
             if self.n_points < 1:
                 raise ValueError(f"n_points = {self.n_points}: a scene with physics.dem needs >= 1 DEM particle")
@@ -402,6 +488,12 @@ class SceneConfig:
     @property
     def n_sph(self) -> int:
         return sum(getattr(self, field) for _, field, _ in PHASE_TABLE)
+
+    @property
+    def per_particle_mass(self) -> bool:
+        """Whether the pair passes gather each neighbour's mass m_b instead of one mass per phase:
+        coupled scenes start fluid particles at ε ρ0 dx² (eq. 4), and an inlet parks slots at mass 0."""
+        return self.physics.coupling is not None or self.physics.inlet is not None
 
     @property
     def n_solid_all(self) -> int:

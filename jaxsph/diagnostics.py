@@ -4,7 +4,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from .state import ERROR_NAMES
+from .state import ERR_POOL, ERROR_NAMES
 
 
 def total_mass(state, rows=slice(None)):
@@ -35,6 +35,12 @@ def describe_error(cfg, state) -> str:
     names = [name for bit, name in ERROR_NAMES.items() if code & bit]
     p = int(state.error_particle)
     head = f"{cfg.name}: {', '.join(names) or 'error ' + str(code)}"
+    if code == ERR_POOL and state.pool is not None:
+        inl = cfg.physics.inlet
+        return (f"{head} first at step {int(state.error_step)} (t = {float(state.time):.6g} s at detection): a "
+                f"buffer refill needs up to {inl.buffer_rows * inl.columns} parked slots, the pool of "
+                f"n_fluid = {cfg.n_fluid} had fewer ({int(np.sum(np.asarray(state.pool.role) == 2))} parked now, "
+                f"{int(np.sum(np.asarray(state.pool.role) == 0))} free); rebuild the scene with a larger reserve")
     if p >= cfg.n_sph and state.dem is not None:
         i = p - cfg.n_sph
         d = state.dem

@@ -105,7 +105,8 @@ def make_step(cfg, member_axis=None):
     @jax.named_call
     def correct(params, state, pred, rates, memos):
         # the clock; a sub-model the scene does not declare leaves its field None
-        new = state._replace(time=state.time + params.dt, step=state.step + 1, dem=None, solid=None, rigid=None)
+        new = state._replace(time=state.time + params.dt, step=state.step + 1, dem=None, solid=None, rigid=None,
+                             pool=state.pool)
         for m, memo in zip(models, memos):
             new = m.correct(params, state, pred, rates, memo, new)
         return new
@@ -134,6 +135,11 @@ def default_save(params, state: State) -> dict:
                    dem_angle=state.dem.angle, dem_omega=state.dem.omega)
     if state.solid is not None:
         out.update(solid_stress=state.solid.stress, solid_plastic_strain=state.solid.plastic_strain)
+    if state.pool is not None:
+        from .boundaries import pool_counts
+
+        out["role"] = jnp.full(state.density.shape, -1, jnp.int32).at[:state.pool.role.shape[0]].set(state.pool.role)
+        out.update(pool_counts(state.pool, state.mass[:state.pool.role.shape[0]]))
     if state.rigid is not None:
         out.update(rigid_position=state.rigid.position, rigid_velocity=state.rigid.velocity,
                    rigid_angle=state.rigid.angle, rigid_omega=state.rigid.omega)

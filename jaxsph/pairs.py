@@ -267,9 +267,11 @@ class Columns:
     ``position`` and ``velocity`` are always there (one column per dimension); scene fields are
     added by name with :meth:`add` (a field defined on some rows only is spread over all N with
     a fill first, see :meth:`add_rows`). Masses: uniform per phase unless ``gathered_mass``
-    (coupled scenes give fluid particles their own mass), then one more column."""
+    (None: ``cfg.per_particle_mass``, coupled and inlet scenes), then one more column."""
 
-    def __init__(self, cfg, position, velocity, mass, gathered_mass: bool = False):
+    def __init__(self, cfg, position, velocity, mass, gathered_mass=None):
+        if gathered_mass is None:
+            gathered_mass = cfg.per_particle_mass
         self.cfg = cfg
         self.n = position.shape[0]
         self.dim = position.shape[1]

@@ -107,6 +107,13 @@ class SolidParams(NamedTuple):
     johnson_cook: Optional[NamedTuple] = None
 
 
+class InletParams(NamedTuple):
+    """The jet's inflow (``config.InletModel``): buffer slots move at ``speed`` along the inlet's
+    direction with density ρ0 of the fluid EOS (P = 0)."""
+
+    speed: jnp.ndarray  # jet speed V [m/s]
+
+
 class Params(NamedTuple):
     fluid: Optional[FluidParams]
     gravity: jnp.ndarray  # [dim] body acceleration [m/s²]
@@ -115,6 +122,7 @@ class Params(NamedTuple):
     coupling: Optional[CouplingParams] = None
     solid: Optional[SolidParams] = None
     rigid: Optional[RigidParams] = None
+    inlet: Optional[InletParams] = None
 
 
 # ---- material sets -----------------------------------------------------------

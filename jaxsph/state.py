@@ -17,9 +17,43 @@ from .rigid import RigidState
 # error bits carried in State.error (decoded by diagnostics.decode_error)
 ERR_NAN = 1  # a non-finite position, velocity or density
 ERR_ESCAPED = 2  # a particle left the neighbour-search box
+ERR_POOL = 4  # the inlet's pool had too few parked slots to refill its buffer (boundaries.pool_step)
 # (neighbour-list overflow is carried by the list itself, neighbors.overflowed(nbrs), since the
 # driver must see it even when the state is otherwise fine: the chunk is then recomputed.)
-ERROR_NAMES = {ERR_NAN: "non-finite value", ERR_ESCAPED: "particle left the box"}
+ERROR_NAMES = {ERR_NAN: "non-finite value", ERR_ESCAPED: "particle left the box",
+               ERR_POOL: "inlet pool ran dry"}
+
+# roles of the inlet pool's slots (config.INLET_ROLES)
+FREE, BUFFER, PARKED = 0, 1, 2
+
+
+class PoolState(NamedTuple):
+    """The inlet's pool: the fluid phase's slots and their roles (``config.InletModel``,
+    ``boundaries.pool_step``). P = cfg.n_fluid.
+
+    role       [P] int32  FREE 0 | BUFFER 1 | PARKED 2
+    inflow     []  int32  slots that crossed the inlet plane (buffer -> free) since t = 0
+    outflow    []  int32  slots that left through an outlet (free -> parked) since t = 0
+    inflow_mass  [] kg/m  the mass they brought in (Σ of their masses at the crossing)
+    outflow_mass [] kg/m  the mass they took out
+    slot_mass  []  kg/m   the mass of a buffer slot (ρ0 dx² of the inflow lattice); a parked slot's
+                          State.mass is 0, so it takes part in no pair sum
+    """
+
+    role: jnp.ndarray
+    inflow: jnp.ndarray
+    outflow: jnp.ndarray
+    inflow_mass: jnp.ndarray
+    outflow_mass: jnp.ndarray
+    slot_mass: jnp.ndarray
+
+
+def make_pool_state(role, slot_mass, dtype="float32") -> PoolState:
+    """A pool with roles ``role`` [P] (FREE/BUFFER/PARKED) and nothing counted yet."""
+    zero = jnp.zeros((), dtype)
+    return PoolState(jnp.asarray(role, jnp.int32), jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32), zero, zero,
+                     jnp.asarray(slot_mass, dtype))
+
 
 
 class DemState(NamedTuple):
@@ -136,6 +170,8 @@ class State(NamedTuple):
     solid          SolidState | None  stresses of the solid particles of scenes with physics.solid
     rigid          RigidState | None  the rigid bodies of scenes with physics.rigid (their SPH
                                       particles are the rows of phase "rigid")
+    pool           PoolState | None   the inlet pool of scenes with physics.inlet (roles of the
+                                      fluid rows, inflow / outflow counts)
     """
 
     position: jnp.ndarray
@@ -152,9 +188,11 @@ class State(NamedTuple):
     dem: Optional[DemState] = None
     solid: Optional[SolidState] = None
     rigid: Optional[RigidState] = None
+    pool: Optional[PoolState] = None
 
 
-def make_state(position, velocity, density, mass, dtype="float32", dem=None, solid=None, rigid=None) -> State:
+def make_state(position, velocity, density, mass, dtype="float32", dem=None, solid=None, rigid=None,
+               pool=None) -> State:
     """State at t = 0 with zero rates (call :func:`jaxsph.integrate.prepare` to evaluate them)."""
     position = jnp.asarray(position, dtype).reshape(-1, 2 if dem is not None else np.shape(position)[-1])
     n, d = position.shape
@@ -173,6 +211,7 @@ def make_state(position, velocity, density, mass, dtype="float32", dem=None, sol
         dem=dem,
         solid=solid,
         rigid=rigid,
+        pool=pool,
     )
 
 

@@ -24,7 +24,7 @@ traced inside the step:
 
 :func:`for_scene` lists only the sub-models the scene declares, in plain Python at trace time
 (no ``lax.cond`` on the config): :class:`SphParticles` (always: the particle arrays exist in
-every scene), :class:`RigidBodies`, :class:`DemDisks`, :class:`SolidStress`. The order is the
+every scene), :class:`InletPool`, :class:`RigidBodies`, :class:`DemDisks`, :class:`SolidStress`. The order is the
 order of both the predictor and the corrector: rigid bodies come after the SPH particles, so their
 particle rows are placed on the moved bodies over the SPH drift and kick, and the solid stress
 after the SPH particles, so its plastic work uses the corrected density. The error rows are
@@ -39,7 +39,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from . import boundaries, dem, rigid, solid
-from .state import ERR_ESCAPED, ERR_NAN, State
+from .state import ERR_ESCAPED, ERR_NAN, ERR_POOL, State
 
 
 def drift_bodies(bodies, dt):
@@ -208,9 +208,32 @@ class SolidStress(SubModel):
                                                friction_heat=so.friction_heat + dt * rs.friction_heat_rate))
 
 
+class InletPool(SubModel):
+    """The jet's pool of fluid slots (``config.InletModel``): after the SPH corrector, the buffer
+    keeps its prescribed inflow state, slots cross the inlet plane and leave through outlets, and
+    the buffer is refilled from the parked slots (:func:`jaxsph.boundaries.pool_step`). A refill
+    that finds too few parked slots sets ERR_POOL (the driver stops and names the shortfall)."""
+
+    name = "inlet"
+
+    def correct(self, params, start, pred, rates, memo, new):
+        f0, f1 = self.cfg.phases["fluid"]
+        pool, *rows, ok = boundaries.pool_step(
+            self.cfg, params, start.pool, new.position[f0:f1], new.velocity[f0:f1], new.density[f0:f1],
+            new.mass[f0:f1], new.acceleration[f0:f1], new.density_rate[f0:f1])
+        names = ("position", "velocity", "density", "mass", "acceleration", "density_rate")
+        new = new._replace(pool=pool, **{k: getattr(new, k).at[f0:f1].set(v) for k, v in zip(names, rows)})
+        first = (new.error == 0) & ~ok
+        return new._replace(error=new.error | jnp.where(ok, 0, ERR_POOL),
+                            error_step=jnp.where(first, new.step, new.error_step),
+                            error_particle=jnp.where(first, f0, new.error_particle))
+
+
 def for_scene(cfg) -> tuple:
     """The sub-models of ``cfg``'s scene, in stage order (module docstring)."""
     models = [SphParticles(cfg)]
+    if cfg.physics.inlet is not None:
+        models.append(InletPool(cfg))
     if cfg.physics.rigid is not None:
         models.append(RigidBodies(cfg))
     if cfg.physics.dem is not None:

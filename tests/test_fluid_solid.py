@@ -79,15 +79,22 @@ def test_momentum_is_conserved_through_the_impact(impact_run):
     assert np.abs(p_frames - p0).max() <= 1e-11 * np.abs(m * np.asarray(state.velocity)).sum()
 
 
-def test_fluid_solid_scene_needs_no_coupling():
-    cfg, params, state = water_on_block()
-    with pytest.raises(ValueError, match="coupled SPH–DEM scenes with a solid"):
-        from jaxsph.config import CouplingModel, DemModel
+def test_coupled_scene_with_a_solid_is_accepted_and_staged():
+    """Fluid + DEM coupling + solid in one scene (the water jet's Type 1, issue 12): accepted, with the
+    interface and coupling stages both active (the fluid stage leaves the solid neighbours to stage
+    interface; tests/test_awj.py checks the momentum of such a scene)."""
+    from jaxsph import physics
+    from jaxsph.config import CouplingModel, DemModel
 
-        SceneConfig(**{**{k: getattr(cfg, k) for k in ("name", "n_fluid", "n_wall", "n_solid", "dx", "h", "box")},
-                       "n_points": 1, "h_c": 0.02},
-                    physics=Physics(fluid=FluidModel(), walls=None, solid=SolidModel(), dem=DemModel(),
-                                    coupling=CouplingModel()))
+    cfg, params, state = water_on_block()
+    both = SceneConfig(**{**{k: getattr(cfg, k) for k in ("name", "n_fluid", "n_wall", "n_solid", "dx", "h", "box")},
+                          "n_points": 1, "h_c": 0.02},
+                       physics=Physics(fluid=FluidModel(), walls=None, solid=SolidModel(), dem=DemModel(),
+                                       coupling=CouplingModel()))
+    stages = physics.active_stages(both)
+    for name in ("porosity", "fluid", "solid", "interface", "penalty_contact", "coupling"):
+        assert name in stages
+    assert both.per_particle_mass
 
 
 G = 9.81

@@ -17,7 +17,9 @@ NAN, INF = float("nan"), float("inf")
 # small resolutions: each build has ~50-400 particles
 SMALL = {"hydrostatic": dict(dx=0.1), "dam_break": dict(dx=0.2), "sedimentation": dict(dx=4e-3),
          "oscillating_plate": dict(n_thick=2), "colliding_rings": dict(dx=5e-3),
-         "abrasive_impact": dict(dx=0.3e-3)}
+         "abrasive_impact": dict(dx=0.3e-3),
+         "awj_impact": dict(abrasive="none", width=1.44e-3, height=0.36e-3, base_layers=2, jet_width=0.36e-3,
+                            release_height=0.5e-3)}
 
 REFUSED = [
     # item 6: impossible physics
@@ -113,7 +115,7 @@ def test_every_numeric_default_refuses_nan_and_inf(name):
     """Each scene's DEFAULTS key with a number refuses NaN and inf (and a negative value, unless
     the key is a signed speed), naming the key."""
     mod = scenes.get(name)
-    signed = {"speed", "vf"}
+    signed = {"speed", "vf", "offset"}
     for key, default in mod.DEFAULTS.items():
         if isinstance(default, bool) or not isinstance(default, (int, float)):
             continue

@@ -6,11 +6,11 @@ Each scene module provides ``DEFAULTS`` (the keys ``--set`` accepts), ``build(**
 """
 from __future__ import annotations
 
-from . import abrasive_impact, colliding_rings, dam_break, hydrostatic, oscillating_plate, sedimentation
+from . import abrasive_impact, awj_impact, colliding_rings, dam_break, hydrostatic, oscillating_plate, sedimentation
 
 SCENES = {"hydrostatic": hydrostatic, "dam_break": dam_break, "sedimentation": sedimentation,
           "oscillating_plate": oscillating_plate, "colliding_rings": colliding_rings,
-          "abrasive_impact": abrasive_impact}
+          "abrasive_impact": abrasive_impact, "awj_impact": awj_impact}
 
 
 def get(name: str):

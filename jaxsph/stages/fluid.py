@@ -31,7 +31,9 @@ def make(cfg):
     coupled = cfg.physics.coupling is not None
     with_theta = coupled and cfg.physics.coupling.hydrodynamic
     has_walls = cfg.n_wall > 0 and cfg.physics.walls is not None
-    neighbours = tuple(cfg.phases) if coupled else FLUID_PHASES + ("rigid",)
+    # the fluid rows' neighbours: fluid, walls and rigid-body particles (a solid acts through stage
+    # interface); in scene order, so that a scene of only these phases reads every slot unselected
+    neighbours = tuple(p for p in cfg.phases if p in FLUID_PHASES + ("rigid",))
 
     def fluid_terms(fp, with_porosity):
         c0 = fp.eos.c0
@@ -91,7 +93,7 @@ def make(cfg):
         density = state.density
         idx = neighbors.sph_part(nbrs).idx
         p_rho2 = pressure_fn(params, density, porosity) / (density * density)
-        cols = pairs.Columns(cfg, state.position, state.velocity, state.mass, gathered_mass=coupled)
+        cols = pairs.Columns(cfg, state.position, state.velocity, state.mass)
         cols.add("rho", density, 1.0).add("prho", p_rho2).add("inv_rho", 1.0 / density, 1.0)
         f0, f1 = cfg.phases["fluid"] if cfg.n_fluid else (0, 0)
         row_values = {"rho": density[f0:f1], "prho": p_rho2[f0:f1]}

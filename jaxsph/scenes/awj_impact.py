@@ -1,0 +1,227 @@
+"""The paper's abrasive water-jet case (sec. 4.3, Table 5, Fig. 6): a 200 m/s water jet of width
+d_jet = 1.02 mm carrying one steel abrasive (d = 0.24 mm, 7 800 kg/m³) normally onto OFHC copper
+(8.04 mm wide × 2.40 mm deep), dx = d_ini = 0.06 mm, h = 1.25 dx, h_c = 2 d, to 120 µs.
+
+Everything the paper pairs is in one scene:
+
+* water: Mie–Grüneisen eq. 8 (Table 1, ``eos_set="paper"``, or the LS-DYNA set), Lo & Shao laminar
+  viscosity (μ = 1e-3 Pa s) and Monaghan's artificial viscosity; no walls, no gravity (120 µs);
+* copper: eqs. 9–13 as in ``abrasive_impact`` (Johnson–Cook, Mie–Grüneisen eq. 13), its base held
+  by ``base_layers`` rows of support particles; the fluid–solid interface of stage ``interface``;
+* the abrasive, ``abrasive="dem"`` (Type 1: one DEM disk, porosity coupling eqs. 24–30 at h_c = 2 d,
+  penalty contact eq. 23 on the copper), ``"rigid"`` (Type 2: a rigid body of SPH particles in the
+  water and, by eq. 23, on the copper) or ``"none"`` (the jet alone, for the force check).
+
+**The jet** (``config.InletModel``, ``boundaries.pool_step``): the fluid phase is a fixed pool of
+slots. At t = 0 a column of width b already fills the domain from the inlet plane down to 3 dx
+above the copper (beyond the kernel support, so nothing acts before the front arrives), moving at
+V; above the plane a buffer of ``buffer_rows`` lattice rows moves at V and crosses into the domain
+row by row; the reserve waits parked on a lattice below the copper's base. Water leaves through
+the outlets: the two side planes 2 h beyond the copper's edges and the inlet plane crossed
+upstream (splash). A slot that leaves is parked (mass 0); the buffer is refilled from the parked
+slots every ``refill_rows`` rows (one forced neighbour rebuild per refill).
+
+**The abrasive's start** (``release_height=None``): centre on the jet axis (+ ``offset`` across
+it) at y_top + R + d_ini + V × 30 µs, i.e. where a body moving with the jet reaches eq. 23's
+contact range at the paper's t = 30 µs; the water's stagnation zone slows it over its last
+millimetre, so contact comes a little later. It starts at the jet speed (the paper: 200 m/s).
+Type 1: the fluid slots keep the lattice through the disk, with density and mass ε ρ0 (eq. 4,
+ε of eq. 5 at t = 0, as the sedimentation scene); Type 2: the fluid slots within R + dx/2 of the
+centre are parked (the body's particles take their place).
+
+The time step follows the jet: the fluid's acoustic CFL with c0 + V (stability.stable_dt reads the
+buffer's speed V from the state); the copper's acoustic CFL is the tighter bound at these speeds.
+"""
+from __future__ import annotations
+
+import math
+
+import jax.numpy as jnp
+import numpy as np
+
+from .. import params as P
+from .. import boundaries, rigid
+from ..config import CouplingModel, DemModel, FluidModel, InletModel, Physics, RigidModel, SceneConfig, SolidModel
+from ..kernels import get_kernel
+from ..state import BUFFER, FREE, PARKED, make_dem_state, make_pool_state, make_solid_state, make_state
+from . import _checks as C
+from ._geometry import lattice
+from ._overrides import merge_overrides
+from ._solid import time_plan
+
+ABRASIVES = ("dem", "rigid", "none")
+CONTACT_TIME = 30.0e-6  # the paper's time of first contact [s] (sec. 4.3)
+DEFAULTS = dict(abrasive="dem", dx=0.06e-3, width=8.04e-3, height=2.40e-3, base_layers=3,
+                jet_width=1.02e-3, jet_speed=200.0, diameter=0.24e-3, rho_abrasive=7800.0,
+                offset=0.0, release_height=None, h_factor=1.25, h_c_factor=2.0, eos_set="paper",
+                alpha_water=1.0, beta_water=0.0, mu=1.0e-3,
+                alpha=0.01, beta=0.01, plastic=True, penetration=0.999, friction=0.3,
+                buffer_rows=8, refill_rows=4, reserve=None, dtype="float32", dt=None, safety=0.7,
+                t_end=120.0e-6, n_frames=24)
+
+RULES = dict(C.SOLID_RULES, abrasive=("choice", ""), dx=("> 0", "particle spacing [m]"),
+             width=("> 0", "copper width [m]"), height=("> 0", "copper depth [m]"),
+             base_layers=("int >= 1", "rows of support particles"), jet_width=("> 0", "jet width b [m]"),
+             jet_speed=("> 0", "jet speed V [m/s]"), diameter=("> 0", "abrasive diameter d [m]"),
+             rho_abrasive=("> 0", "abrasive density [kg/m^3]"), offset=("finite", "abrasive offset across the jet [m]"),
+             h_c_factor=("> 0", "h_c / d"), eos_set=("choice", ""), alpha_water=(">= 0", "water AV α"),
+             beta_water=(">= 0", "water AV β"), mu=(">= 0", "water viscosity [Pa s]"), plastic=("bool", ""),
+             penetration=("[0, 1)", "penetration index χ of eq. 23"), friction=(">= 0", "μ of eq. 23's cap"),
+             buffer_rows=("int >= 1", "rows of the inlet buffer"), refill_rows=("int >= 1", "rows per refill"),
+             t_end=("> 0", "end time [s]"), n_frames=("int >= 1", "output frames"))
+
+
+def _merge(overrides):
+    o = merge_overrides("awj_impact", overrides, DEFAULTS)
+    for key in ("release_height", "reserve"):  # None or a number, checked below
+        o.setdefault(key, None)
+    rh, res = o.pop("release_height"), o.pop("reserve")
+    o = C.check("awj_impact", o, RULES)
+    o["release_height"], o["reserve"] = rh, res
+    if o["abrasive"] not in ABRASIVES:
+        raise ValueError(f"abrasive = {o['abrasive']!r}: must be one of {ABRASIVES}")
+    if o["eos_set"] not in P.WATER_MIE_GRUNEISEN:
+        raise ValueError(f"eos_set = {o['eos_set']!r}: must be one of {sorted(P.WATER_MIE_GRUNEISEN)}")
+    if rh is not None:
+        C.positive("release_height", rh, "abrasive centre above the copper [m]")
+    if res is not None:
+        C.integer("reserve", res, 0, "parked slots beyond the start-up estimate")
+    C.at_least("width", o["width"], 4 * o["jet_width"], "copper width [m]", lo_text="4 jet widths")
+    if abs(o["offset"]) + 0.5 * o["diameter"] > 0.5 * o["jet_width"]:
+        raise ValueError(f"offset = {o['offset']!r}: the abrasive (R = {0.5 * o['diameter']}) must lie inside the "
+                         f"jet (|offset| + R <= b/2 = {0.5 * o['jet_width']})")
+    return o
+
+
+def build(**overrides):
+    o = _merge(overrides)
+    dx, dtype = o["dx"], o["dtype"]
+    h = o["h_factor"] * dx
+    kind = o["abrasive"]
+    r = 0.5 * o["diameter"]
+    cols = int(round(o["jet_width"] / dx))
+    b = cols * dx
+    V = o["jet_speed"]
+    cut = 2 * h + 0.25 * h
+
+    # copper block [x_c0, x_c0 + W] x [y_c0, y_top] on its base; the parking lot below, apart by a cutoff
+    nx, ny = int(round(o["width"] / dx)), int(round(o["height"] / dx))
+    margin = 12 * dx + 4 * cut  # beyond the copper's edges: the outlets, then room for ballistic parked slots
+    x_c0 = margin
+    box_w = 2 * margin + nx * dx
+    release = (r + dx + V * CONTACT_TIME) if o["release_height"] is None else o["release_height"]
+    # pool size: what is in the domain at t = 0 + buffer + the start-up inflow (the film needs ~W/2 / V
+    # to reach the outlets) + a reserve
+    standoff = release + r + 4 * dx
+    col_rows = int(round((standoff - 3 * dx) / dx))
+    n_col = col_rows * cols
+    n_buf = o["buffer_rows"] * cols
+    fill = int(math.ceil((0.5 * o["width"] + 2 * margin) / dx)) * cols
+    reserve = max(2 * n_buf, fill // 2) if o["reserve"] is None else o["reserve"]
+    n_pool = n_col + n_buf + fill + reserve
+    per_row = int((box_w - 2 * dx) // dx)
+    lot_rows = int(math.ceil(n_pool / per_row))
+    y_lot = dx
+    y_base = y_lot + lot_rows * dx + 2 * cut
+    y_c0 = y_base + o["base_layers"] * dx
+    block = lattice(x_c0, y_c0, nx, ny, dx)
+    base = lattice(x_c0, y_base, nx, o["base_layers"], dx)
+    y_top = y_c0 + ny * dx - 0.5 * dx  # centre of the top copper row
+    x_axis = x_c0 + 0.5 * nx * dx
+    y_in = y_top + standoff  # the inlet plane
+    box_h = y_in + (o["buffer_rows"] + 1) * dx + 2 * cut
+    # the searches need a box of >= 3 cutoffs per side (SceneConfig): the SPH-to-disk one at 2 h_c
+    reach = 2.0 * o["h_c_factor"] * o["diameter"] * 1.125 if kind == "dem" else cut
+    box = (max(box_w, 3.05 * reach), max(box_h, 3.05 * reach))
+    x_out = (x_c0 - 2 * h, x_c0 + nx * dx + 2 * h)
+    inlet = InletModel(centre=(x_axis, y_in), direction=(0.0, -1.0), width=b, columns=cols,
+                       buffer_rows=o["buffer_rows"], refill_rows=o["refill_rows"],
+                       outlets=(((x_out[0], 0.0), (-1.0, 0.0)), ((x_out[1], 0.0), (1.0, 0.0)),
+                                ((x_axis, y_in), (0.0, 1.0))),
+                       parking=((dx, y_lot), per_row))
+
+    # the pool: column (free), buffer, reserve (parked at their sites)
+    column = boundaries.buffer_lattice(inlet, dx, rows=col_rows)
+    column[:, 1] -= col_rows * dx  # the rows below the plane: s = -(k + 1/2) dx
+    buf = boundaries.buffer_lattice(inlet, dx)
+    lot = boundaries.parking_sites(inlet, dx, n_pool)
+    fluid_pos = np.concatenate([column, buf, lot[n_col + n_buf:]])
+    role = np.concatenate([np.full(n_col, FREE), np.full(n_buf, BUFFER), np.full(n_pool - n_col - n_buf, PARKED)])
+    rho_f = 1000.0
+    slot_mass = rho_f * dx * dx
+    fluid_mass = np.where(role == PARKED, 0.0, slot_mass)
+    fluid_rho = np.full(n_pool, rho_f)
+    fluid_vel = np.where((role == PARKED)[:, None], 0.0, np.array([0.0, -V]))
+
+    centre = np.array([x_axis + o["offset"], y_top + release])
+    v0 = (0.0, -V)
+    eos_p = P.water_mie_gruneisen(o["eos_set"], dtype=dtype)
+    fluid_model = FluidModel(eos="mie_gruneisen", viscosity="lo_shao" if o["mu"] > 0 else None, negative_pressure="clamp",
+                             artificial_viscosity=o["alpha_water"] > 0 or o["beta_water"] > 0)
+    solid_model = SolidModel(eos="mie_gruneisen", plasticity="johnson_cook" if o["plastic"] else None,
+                             artificial_stress=False, gradient_correction=False, av_reconstruction=True)
+    sp = P.copper_params(alpha=o["alpha"], beta=o["beta"], plastic=bool(o["plastic"]), dtype=dtype)
+    params = P.Params(fluid=P.fluid_params(eos_p, mu=o["mu"], alpha=o["alpha_water"], beta=o["beta_water"],
+                                           dtype=dtype),
+                      gravity=jnp.zeros(2, dtype), dt=jnp.asarray(1.0, dtype), solid=sp,
+                      inlet=P.InletParams(speed=jnp.asarray(V, dtype)))
+    rho_cu = float(sp.eos.rho0)
+    sol_pos = np.concatenate([block, base])
+    n_sol = len(sol_pos)
+    extras = (("y_top", y_top), ("radius", r), ("abrasive", kind), ("x_axis", x_axis), ("y_inlet", y_in),
+              ("x_outlets", x_out))
+    common = dict(name="awj_impact", n_wall=0, n_solid=len(block), n_support=len(base), dx=dx, h=h, box=box,
+                  dtype=dtype, extras=extras)
+    physics = dict(fluid=fluid_model, walls=None, gravity=False, solid=solid_model, inlet=inlet)
+    dem_state = rigid_state = None
+    rigid_pos = np.zeros((0, 2))
+    rigid_vel = np.zeros((0, 2))
+    rigid_rho = rigid_mass = np.zeros(0)
+    if kind == "dem":
+        h_c = o["h_c_factor"] * o["diameter"]
+        kernel = get_kernel("cubic_spline")
+        r2 = np.sum((fluid_pos - centre) ** 2, axis=1)
+        eps = 1.0 - np.asarray(kernel.w(jnp.asarray(r2), h_c, 2)) * math.pi * r ** 2
+        eps = np.where(role == PARKED, 1.0, eps)
+        fluid_rho, fluid_mass = eps * rho_f, np.where(role == PARKED, 0.0, eps * slot_mass)
+        cfg = SceneConfig(**common, n_fluid=n_pool, h_c=h_c, n_points=1,
+                          physics=Physics(**physics, dem=DemModel(walls=(), friction=False, solid_contact=True,
+                                                                  solid_friction_cap=True),
+                                          coupling=CouplingModel()))
+        params = params._replace(dem=P.dem_params(k_n=1.0, penetration=o["penetration"], friction=o["friction"],
+                                                  dtype=dtype),
+                                 coupling=P.coupling_params(dtype=dtype))
+        dem_state = make_dem_state(centre, r, o["rho_abrasive"], velocity=v0, dtype=dtype)
+    elif kind == "rigid":
+        inside = (np.sum((fluid_pos - centre) ** 2, axis=1) < (r + 0.5 * dx) ** 2) & (role == FREE)
+        role = np.where(inside, PARKED, role)
+        fluid_pos = np.where(inside[:, None], lot, fluid_pos)
+        fluid_mass = np.where(inside, 0.0, fluid_mass)
+        fluid_vel = np.where(inside[:, None], 0.0, fluid_vel)
+        rigid_state, area_j = rigid.make_rigid_disk(centre, r, dx, o["rho_abrasive"], velocity=v0, dtype=dtype)
+        rigid_pos, rigid_vel = (np.asarray(a) for a in rigid.particle_kinematics(rigid_state))
+        rigid_rho = np.full(len(rigid_pos), rho_f)  # fluid-facing SPH density and mass (test_rigid's convention)
+        rigid_mass = np.full(len(rigid_pos), rho_f * area_j)
+        cfg = SceneConfig(**common, n_fluid=n_pool, n_rigid=len(rigid_pos), n_bodies=1,
+                          physics=Physics(**physics, rigid=RigidModel(solid_friction_cap=True)))
+        params = params._replace(rigid=P.rigid_params(o["penetration"], o["friction"], dtype=dtype))
+    else:
+        cfg = SceneConfig(**common, n_fluid=n_pool, physics=Physics(**physics))
+    state = make_state(np.concatenate([fluid_pos, sol_pos, rigid_pos]),
+                       np.concatenate([fluid_vel, np.zeros((n_sol, 2)), rigid_vel]),
+                       np.concatenate([fluid_rho, np.full(n_sol, rho_cu), rigid_rho]),
+                       np.concatenate([fluid_mass, np.full(n_sol, rho_cu * dx * dx), rigid_mass]),
+                       dtype=dtype, dem=dem_state, solid=make_solid_state(n_sol, dtype), rigid=rigid_state,
+                       pool=make_pool_state(role, slot_mass, dtype))
+    from .. import stability
+
+    stability.check_state(cfg, state)
+    dt = stability.stable_dt(cfg, params, safety=o["safety"], state=state) if o["dt"] is None else o["dt"]
+    params = params._replace(dt=jnp.asarray(dt, dtype))
+    stability.check_dt(cfg, params, state=state)
+    return cfg, params, state
+
+
+def run_plan(cfg, params, t_end=None, n_frames=None):
+    """(n_frames, steps_per_frame) covering ``t_end`` [s] (defaults: DEFAULTS "t_end", "n_frames")."""
+    return time_plan(DEFAULTS, params, t_end, n_frames)
