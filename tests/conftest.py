@@ -13,6 +13,20 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
+# Variants that repeat a fast test's check on a second model or scene and cost CI time; they run
+# with the full-size cases (pytest -m slow). The first variant of each stays fast.
+SLOW_VARIANTS = (
+    "tests/test_impact.py::test_runs_at_the_cfl_limit_and_at_the_papers_dt[rigid]",
+    "tests/test_impact.py::test_no_penetration_of_the_abrasive[rigid]",
+    "tests/test_resume.py::test_resume_equals_the_uninterrupted_run[abrasive_impact]",
+)
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if item.nodeid in SLOW_VARIANTS:
+            item.add_marker(pytest.mark.slow)
+
 from jaxsph import scenes  # noqa: E402
 
 

@@ -81,7 +81,7 @@ CHILD = textwrap.dedent("""
 """)
 
 
-def _run(devices):
+def _start(devices):
     env = dict(os.environ)
     flags = [f for f in env.get("XLA_FLAGS", "").split() if not f.startswith("--xla_force_host_platform_device_count")]
     env["XLA_FLAGS"] = " ".join(flags + [f"--xla_force_host_platform_device_count={devices}"])
@@ -90,14 +90,21 @@ def _run(devices):
     env["JAXSPH_TESTS_DIR"] = tests
     # the child imports this checkout's jaxsph (pytest's pythonpath does not reach a subprocess)
     env["PYTHONPATH"] = os.pathsep.join([os.path.dirname(tests)] + [p for p in [env.get("PYTHONPATH")] if p])
-    res = subprocess.run([sys.executable, "-c", CHILD], env=env, capture_output=True, text=True, timeout=600)
-    assert res.returncode == 0, res.stderr[-3000:]
-    return json.loads(res.stdout.strip().splitlines()[-1])
+    return subprocess.Popen([sys.executable, "-c", CHILD], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+
+
+def _result(proc):
+    out, err = proc.communicate(timeout=600)
+    assert proc.returncode == 0, err[-3000:]
+    return json.loads(out.strip().splitlines()[-1])
 
 
 @pytest.fixture(scope="module")
 def one_and_two():
-    return _run(1), _run(2)
+    # both children at once: each compiles mostly on one core, so together they take ~ the time of one
+    procs = [_start(1), _start(2)]
+    return tuple(_result(p) for p in procs)
 
 
 def test_two_cpu_devices_split_the_rows_and_agree_with_one(one_and_two):
