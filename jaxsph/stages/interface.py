@@ -74,7 +74,8 @@ def make(cfg):
     def stage(params, state, nbrs, rates):
         sph = neighbors.sph_part(nbrs)
         density = state.density
-        prho = (fluid_pressure(params, density) / (density * density)).at[s0:s1].set(
+        # the fluid's pressure at its actual density ρ̄/ε near a coupled disk (eq. 4), as in stage fluid
+        prho = (fluid_pressure(params, density, rates.shared.get("porosity")) / (density * density)).at[s0:s1].set(
             solid_pressure(params, density[s0:s1]) / (density[s0:s1] ** 2))
         tau = jnp.zeros((n, 3), density.dtype).at[s0:s1].set(state.solid.stress[:, :3])  # 0 in the fluid
         cols = pairs.Columns(cfg, state.position, state.velocity, state.mass)
