@@ -80,7 +80,7 @@ def pool_step(cfg, params, pool, position, velocity, density, mass, acceleration
     speed = jnp.asarray(params.inlet.speed, dtype)
     rho0 = jnp.asarray(params.fluid.eos.rho0, dtype)
     role = pool.role
-    mass_in = mass
+    mass_in, velocity_in = mass, velocity
     s = (c - position) @ e  # upstream distance from the inlet plane [P]
 
     crossed = (role == BUFFER) & (s <= 0.0)
@@ -123,7 +123,11 @@ def pool_step(cfg, params, pool, position, velocity, density, mass, acceleration
     pool = pool._replace(role=role, inflow=pool.inflow + jnp.sum(crossed, dtype=jnp.int32),
                          outflow=pool.outflow + jnp.sum(outflow, dtype=jnp.int32),
                          inflow_mass=pool.inflow_mass + jnp.sum(jnp.where(crossed, mass_in, 0.0)),
-                         outflow_mass=pool.outflow_mass + jnp.sum(jnp.where(outflow, mass_in, 0.0)))
+                         outflow_mass=pool.outflow_mass + jnp.sum(jnp.where(outflow, mass_in, 0.0)),
+                         inflow_momentum=pool.inflow_momentum + jnp.sum(
+                             jnp.where(crossed[:, None], mass_in[:, None] * velocity_in, 0.0), axis=0),
+                         outflow_momentum=pool.outflow_momentum + jnp.sum(
+                             jnp.where(outflow[:, None], mass_in[:, None] * velocity_in, 0.0), axis=0))
     return pool, position, velocity, density, mass, acceleration, density_rate, pool_ok
 
 
@@ -140,4 +144,5 @@ def pool_counts(pool, fluid_mass) -> dict:
             "pool_parked": jnp.sum(pool.role == PARKED, dtype=jnp.int32),
             "pool_inflow": pool.inflow, "pool_outflow": pool.outflow,
             "domain_mass": jnp.sum(jnp.where(free, fluid_mass, 0.0)), "inflow_mass": pool.inflow_mass,
-            "outflow_mass": pool.outflow_mass}
+            "outflow_mass": pool.outflow_mass, "inflow_momentum": pool.inflow_momentum,
+            "outflow_momentum": pool.outflow_momentum}

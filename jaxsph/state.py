@@ -36,6 +36,8 @@ class PoolState(NamedTuple):
     outflow    []  int32  slots that left through an outlet (free -> parked) since t = 0
     inflow_mass  [] kg/m  the mass they brought in (Σ of their masses at the crossing)
     outflow_mass [] kg/m  the mass they took out
+    inflow_momentum  [2] kg/s  Σ m v they brought in (a control-volume balance gives the force on
+    outflow_momentum [2] kg/s  Σ m v they took out     the water: F = ΔP_domain − ΔP_in + ΔP_out per Δt)
     slot_mass  []  kg/m   the mass of a buffer slot (ρ0 dx² of the inflow lattice); a parked slot's
                           State.mass is 0, so it takes part in no pair sum
     """
@@ -45,6 +47,8 @@ class PoolState(NamedTuple):
     outflow: jnp.ndarray
     inflow_mass: jnp.ndarray
     outflow_mass: jnp.ndarray
+    inflow_momentum: jnp.ndarray
+    outflow_momentum: jnp.ndarray
     slot_mass: jnp.ndarray
 
 
@@ -52,7 +56,7 @@ def make_pool_state(role, slot_mass, dtype="float32") -> PoolState:
     """A pool with roles ``role`` [P] (FREE/BUFFER/PARKED) and nothing counted yet."""
     zero = jnp.zeros((), dtype)
     return PoolState(jnp.asarray(role, jnp.int32), jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32), zero, zero,
-                     jnp.asarray(slot_mass, dtype))
+                     jnp.zeros((2,), dtype), jnp.zeros((2,), dtype), jnp.asarray(slot_mass, dtype))
 
 
 

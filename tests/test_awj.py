@@ -57,3 +57,34 @@ def test_free_configuration_conserves_momentum_with_every_pairing(kind):
     body = out.dem if kind == "dem" else out.rigid
     assert float(body.velocity[0, 1]) > -190.0  # stopped by the copper from the jet's 200 m/s
     np.testing.assert_allclose(p1, p0, rtol=0, atol=1e-12 * scale)
+
+
+def test_jet_force_is_the_control_volume_balance():
+    """jet_force on frames of a steady jet: mass flux ṁ enters at −V, leaves sideways at v_y = 0 and
+    the domain's momentum is constant, so the water feels ṁ V upward (the momentum theorem)."""
+    from jaxsph.scenes import awj_impact as A
+
+    t = np.linspace(0.0, 1e-5, 11)
+    mdot, v = 192.0, 200.0
+    frames = {"time": t, "domain_momentum": np.tile([0.0, -3.0], (11, 1)),
+              "inflow_momentum": np.stack([0 * t, -mdot * v * t], axis=1),
+              "outflow_momentum": np.stack([0.3 * mdot * t, 0 * t], axis=1)}
+    assert A.jet_force(frames, 2e-6) == pytest.approx(mdot * v, rel=1e-12)
+    frames["domain_momentum"] = np.stack([0 * t, -3.0 + 1e5 * t], axis=1)  # the domain slowing: more force
+    assert A.jet_force(frames, 2e-6) == pytest.approx(mdot * v + 1e5, rel=1e-12)
+    with pytest.raises(ValueError, match="t0 = 0.0001 s leaves fewer than two frames"):
+        A.jet_force(frames, 1e-4)
+
+
+def test_first_contact_interpolates_between_frames():
+    from jaxsph.scenes import awj_impact as A
+
+    cfg, _, _ = scenes.build("awj_impact", abrasive="dem", release_height=0.5e-3, **SMALL)
+    reach = A.contact_range(cfg)
+    assert reach == pytest.approx(0.12e-3 + 0.06e-3)
+    frames = {"time": np.array([0.0, 1.0, 2.0]), "abrasive_distance": np.array([3.0, 2.0, 0.0]) * reach,
+              "abrasive_velocity": np.array([[0.0, -200.0], [0.0, -190.0], [0.0, -150.0]])}
+    t, v = A.first_contact(cfg, frames)
+    assert t == pytest.approx(1.5) and v == pytest.approx(170.0)
+    frames["abrasive_distance"] = frames["abrasive_distance"] + 5 * reach
+    assert all(np.isnan(A.first_contact(cfg, frames)))

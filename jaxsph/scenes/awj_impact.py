@@ -225,3 +225,202 @@ def build(**overrides):
 def run_plan(cfg, params, t_end=None, n_frames=None):
     """(n_frames, steps_per_frame) covering ``t_end`` [s] (defaults: DEFAULTS "t_end", "n_frames")."""
     return time_plan(DEFAULTS, params, t_end, n_frames)
+
+
+# ---- outputs and metrics ------------------------------------------------------------------------
+
+_SAVES = {}
+
+
+def abrasive_state(state):
+    """(centre [2], velocity [2]) of the abrasive (either type), or None without one."""
+    if state.rigid is not None:
+        return state.rigid.position[0], state.rigid.velocity[0]
+    if state.dem is not None:
+        return state.dem.position[0], state.dem.velocity[0]
+    return None
+
+
+def make_save(cfg, fields: bool = True):
+    """``save(params, state)`` of the jet: with ``fields`` the per-particle position, velocity,
+    density, pool role and plastic strain ([N] each, for the HDF5 and the figures); always the
+    scalars the metrics read: the pool's accounting (boundaries.pool_counts), the water's momentum in
+    the domain, the abrasive's centre and velocity and its distance to the nearest copper particle,
+    and the copper's largest plastic strain and plastic work."""
+    key = (cfg, fields)
+    if key in _SAVES:
+        return _SAVES[key]
+    f0, f1 = cfg.phases["fluid"]
+    s0, s1 = cfg.solid_range
+    n = cfg.n_sph
+
+    def save(params, state):
+        from ..boundaries import pool_counts
+        from ..state import FREE
+
+        so = state.solid
+        m_f = state.mass[f0:f1]
+        free = state.pool.role == FREE
+        out = dict(pool_counts(state.pool, m_f))
+        out["domain_momentum"] = jnp.sum(jnp.where(free[:, None], m_f[:, None] * state.velocity[f0:f1], 0.0), axis=0)
+        out["max_plastic_strain"] = jnp.max(so.plastic_strain)
+        out["plastic_work"] = jnp.sum(state.mass[s0:s1] * so.plastic_work)
+        ab = abrasive_state(state)
+        if ab is not None:
+            centre, v = ab
+            out["abrasive_position"], out["abrasive_velocity"] = centre, v
+            out["abrasive_distance"] = jnp.min(jnp.linalg.norm(state.position[s0:s1] - centre, axis=1))
+        if fields:
+            out.update(position=state.position, velocity=state.velocity, density=state.density,
+                       role=jnp.full((n,), -1, jnp.int32).at[f0:f1].set(state.pool.role),
+                       plastic_strain=jnp.zeros((n,), so.plastic_strain.dtype).at[s0:s1].set(so.plastic_strain))
+        return out
+
+    return _SAVES.setdefault(key, save)
+
+
+def contact_range(cfg) -> float:
+    """Centre-to-copper-particle distance at which eq. 23 starts to act [m]: R + d_ini for the DEM
+    disk, R − dx/2 + d_ini for the rigid body (its outer ring is at R − dx/2)."""
+    r = cfg.extra("radius")
+    return r + cfg.dx if cfg.extra("abrasive") == "dem" else r + 0.5 * cfg.dx
+
+
+def jet_force(frames, t0: float) -> float:
+    """Time-averaged force of the water on the target along the jet [N/m] from frame time ``t0`` on,
+    by a control-volume balance of the water's momentum: F_water = [ΔP_domain − ΔP_in + ΔP_out] / Δt
+    (no walls, no gravity: the copper is the only other body), and the target feels −F_water.
+    Returns the component along −y (positive: pushed into the target)."""
+    t = np.asarray(frames["time"])
+    k = int(np.searchsorted(t, t0))
+    if k >= len(t) - 1:
+        raise ValueError(f"jet_force: t0 = {t0} s leaves fewer than two frames (last at {t[-1]} s)")
+    dp = (frames["domain_momentum"][-1] - frames["domain_momentum"][k]
+          - (frames["inflow_momentum"][-1] - frames["inflow_momentum"][k])
+          + (frames["outflow_momentum"][-1] - frames["outflow_momentum"][k]))
+    return float(dp[1] / (t[-1] - t[k]))  # F_water,y > 0 when the copper pushes the water up
+
+
+def first_contact(cfg, frames):
+    """(time [s], speed [m/s]) of the abrasive when its distance to the copper first drops to
+    :func:`contact_range`, linearly interpolated between the two frames around it; (nan, nan)
+    without contact."""
+    return speed_at_distance(frames, contact_range(cfg))
+
+
+def speed_at_distance(frames, distance: float):
+    """(time [s], speed [m/s]) when the abrasive's distance to the nearest copper particle first
+    drops to ``distance`` [m] (linear between frames); (nan, nan) if it never does."""
+    d = np.asarray(frames["abrasive_distance"])
+    t = np.asarray(frames["time"])
+    speed = np.linalg.norm(np.asarray(frames["abrasive_velocity"]), axis=1)
+    hit = np.nonzero(d <= distance)[0]
+    if len(hit) == 0:
+        return float("nan"), float("nan")
+    k = int(hit[0])
+    if k == 0:
+        return float(t[0]), float(speed[0])
+    w = (d[k - 1] - distance) / (d[k - 1] - d[k])
+    return float(t[k - 1] + w * (t[k] - t[k - 1])), float(speed[k - 1] + w * (speed[k] - speed[k - 1]))
+
+
+def crater_depth(cfg, state0, state) -> float:
+    """Largest downward displacement of the copper's initial top row [m]."""
+    s0, _ = cfg.solid_range
+    y0 = np.asarray(state0.position)[s0:s0 + cfg.n_solid, 1]
+    top = np.nonzero(np.abs(y0 - cfg.extra("y_top")) < 0.25 * cfg.dx)[0]
+    return float(cfg.extra("y_top") - np.asarray(state.position)[s0 + top, 1].min())
+
+
+CI = dict(dx=0.12e-3)  # the CI size of `jaxsph validate awj_impact`: twice the paper's spacing
+
+
+def run_case(abrasive, size="ci", dtype="float32", frames=240, t_end=None, **kw):
+    """(cfg, params, state0, RunResult) of one validation run (scalar frames only)."""
+    from .. import driver
+
+    o = dict(CI if size == "ci" else {}, **kw)
+    cfg, params, state = build(abrasive=abrasive, dtype=dtype, **o)
+    n_frames, spf = run_plan(cfg, params, t_end=t_end, n_frames=frames)
+    res = driver.run(cfg, params, state, n_frames=n_frames, steps_per_frame=spf, frames_per_chunk=frames // 4,
+                     save_fn=make_save(cfg, fields=False), progress=False)
+    return cfg, params, state, res
+
+
+def _continue(cfg, params, res, n_frames, spf):
+    """(RunResult or None, message): ``res`` continued by ``n_frames`` frames; None and the
+    driver's message if the run stops (e.g. a copper particle leaving the box)."""
+    from .. import driver
+
+    try:
+        return driver.run(cfg, params, res.state, nbrs=res.nbrs, n_frames=n_frames, steps_per_frame=spf,
+                          frames_per_chunk=max(1, n_frames // 4), save_fn=make_save(cfg, fields=False),
+                          progress=False), ""
+    except driver.SimulationError as e:
+        return None, str(e)
+
+
+def validate(size="ci", dtype="float32"):
+    """Metrics for `jaxsph validate awj_impact` (size "ci": dx = 0.12 mm; "full": the paper's 0.06 mm).
+
+    Each run goes in two legs, to 60 µs (the jet force from 30 µs on; the abrasive's first contact
+    near 30 µs) and on to 120 µs (plastic strain, crater); a leg that stops is reported as a failed
+    "reaches_120us" metric with the driver's message, and the metrics of the first leg stand."""
+    from ._validate import metric
+
+    out = []
+    half = 60e-6
+    cfg, params, state, res = run_case("none", size, dtype, t_end=half, frames=120)
+    f = res.frames
+    b = cfg.physics.inlet.width
+    v = float(params.inlet.speed)
+    rho = float(params.fluid.eos.rho0)
+    flux = rho * v * v * b
+    t0 = 30e-6  # after the start-up: the film has reached the outlets (W/2 / V ≈ 20 µs)
+    force = jet_force(f, t0)
+    common = dict(particles=cfg.n_sph, steps=res.timed_steps, wall_s=res.wall_s + res.compile_s)
+    m0 = float(f["domain_mass"][0] - f["inflow_mass"][0] + f["outflow_mass"][0])
+    balance = np.abs(f["inflow_mass"] - f["outflow_mass"] - (f["domain_mass"] - m0))
+    rel = float(np.max(balance)) / float(f["inflow_mass"][-1])
+    out += [
+        metric("awj_impact[none]", "jet_force_over_momentum_flux", force / flux, 1.0, 0.05, **common,
+               source="momentum theorem: a jet turned parallel to a plate pushes it with ρ V² b "
+                      f"({flux:.4g} N/m at V = {v:g} m/s, b = {b * 1e3:.4g} mm); control-volume average "
+                      f"{t0 * 1e6:g}–{half * 1e6:g} µs", force_N_per_m=force),
+        metric("awj_impact[none]", "mass_balance_over_inflow", rel, 0.0, 0.0, passed=bool(rel <= 1e-5), rel_error=rel,
+               **common, source="conservation of mass: inflow − outflow − Δ(in-domain) = 0 (float32 bound 1e-5)"),
+    ]
+    summary = {}
+    for kind in ("dem", "rigid"):
+        cfg, params, state, res = run_case(kind, size, dtype, t_end=half, frames=120)
+        f = res.frames
+        t_c, v_c = first_contact(cfg, f)
+        case = f"awj_impact[{kind}]"
+        common = dict(particles=cfg.n_sph, steps=res.timed_steps, wall_s=res.wall_s + res.compile_s)
+        out += [
+            metric(case, "speed_at_first_contact_m_per_s", v_c, 170.0, 0.10, **common,
+                   source="the paper, sec. 4.3: the abrasive hits the copper at 170 m/s at t = 30 µs",
+                   contact_time_us=t_c * 1e6,
+                   closest_over_contact_range=float(np.min(f["abrasive_distance"])) / contact_range(cfg),
+                   speed_one_diameter_before_contact=speed_at_distance(f, contact_range(cfg) + 2 * cfg.extra("radius"))[1]),
+            metric(case, "time_of_first_contact_us", t_c * 1e6, 30.0, 0.10, **common,
+                   source="the paper, sec. 4.3 (the start is placed for 30 µs at the jet's speed)"),
+        ]
+        n2, spf = run_plan(cfg, params, t_end=half, n_frames=120)
+        res2, message = _continue(cfg, params, res, n2, spf)
+        t_end = float(res.frames["time"][-1]) * 2
+        out.append(metric(case, "reaches_120us", 1.0 if res2 is not None else 0.0, 1.0, 0.0, **common,
+                          passed=res2 is not None, source="stability: no NaN, no particle escaping, to 120 µs",
+                          message=message[:400]))
+        if res2 is None:
+            continue
+        summary[kind] = dict(crater=crater_depth(cfg, state, res2.state), eps=float(res2.frames["max_plastic_strain"][-1]))
+        out.append(metric(case, "max_plastic_strain_at_120us", summary[kind]["eps"], 0.13, 0.30, **common,
+                          source="the paper, Fig. 8: maximum plastic strain ≈ 0.13", t_end_us=t_end * 1e6,
+                          crater_depth_m=summary[kind]["crater"]))
+    if len(summary) == 2:
+        a, b2 = summary["dem"], summary["rigid"]
+        out.append(metric("awj_impact[rigid vs dem]", "crater_depth_type2_over_type1", b2["crater"] / a["crater"], 1.0,
+                          0.10, particles=0, steps=0, wall_s=0.0,
+                          source="the paper, sec. 4.3: both abrasive models give basically the same crater"))
+    return out
