@@ -178,6 +178,19 @@ def check_state(cfg, state) -> None:
     if out.any():
         i = int(np.argmax(out))
         raise ValueError(f"state.position[{i}] = {pos[i].tolist()}: outside the box [0, {list(cfg.box)})")
+    if not cfg.per_particle_mass:
+        # the pair passes then take one mass per phase (pairs.Columns): refuse a phase whose masses differ
+        mass = np.asarray(state.mass)
+        for name, (a, b) in cfg.phases.items():
+            spread = np.ptp(mass[a:b]) if b > a else 0.0
+            if spread > 1e-6 * np.abs(mass[a:b]).max(initial=0.0):
+                raise ValueError(f"state.mass[{a}:{b}] ({name}): masses from {mass[a:b].min():.6g} to "
+                                 f"{mass[a:b].max():.6g}; without coupling or an inlet every particle of a phase "
+                                 "must have the same mass (the pair passes take one per phase)")
+    if cfg.physics.inlet is not None:
+        if state.pool is None or state.pool.role.shape[0] != cfg.n_fluid:
+            raise ValueError(f"state.pool: the scene declares an inlet over its {cfg.n_fluid} fluid slots; got "
+                             f"{None if state.pool is None else state.pool.role.shape[0]} roles")
     if cfg.physics.dem is not None:
         if state.dem is None or state.dem.position.shape[0] != cfg.n_dem:
             raise ValueError(f"state.dem: the scene declares {cfg.n_dem} DEM disks (cfg.n_points); "

@@ -20,12 +20,18 @@ SMALL = dict(width=1.44e-3, height=0.36e-3, base_layers=2, jet_width=0.36e-3, dt
 def free_configuration(kind):
     """The small jet scene with the abrasive 0.5 dx outside eq. 23's range, the jet's front 3 dx
     above the copper, then made free: supports become free copper, the inlet and its pool go (the
-    buffer slots become free water moving at V; parked slots keep mass 0)."""
+    buffer slots become free water moving at V; the parked slots are removed)."""
     r = 0.12e-3
     cfg, params, state = scenes.build("awj_impact", abrasive=kind, release_height=r + 0.06e-3 + 0.03e-3, **SMALL)
-    free = cfg.replace(n_solid=cfg.n_solid + cfg.n_support, n_support=0,
+    from jaxsph.state import PARKED
+
+    keep = np.ones(cfg.n_sph, bool)
+    keep[:cfg.n_fluid] = np.asarray(state.pool.role) != PARKED  # the parked slots go with the pool
+    rows = {k: getattr(state, k)[keep] for k in ("position", "velocity", "density", "mass", "acceleration",
+                                                  "density_rate")}
+    free = cfg.replace(n_fluid=int(np.sum(keep[:cfg.n_fluid])), n_solid=cfg.n_solid + cfg.n_support, n_support=0,
                        physics=dataclasses.replace(cfg.physics, inlet=None))
-    return free, params._replace(inlet=None), state._replace(pool=None)
+    return free, params._replace(inlet=None), state._replace(pool=None, **rows)
 
 
 def momentum(cfg, state):

@@ -56,7 +56,7 @@ DEFAULTS = dict(abrasive="dem", dx=0.06e-3, width=8.04e-3, height=2.40e-3, base_
                 offset=0.0, release_height=None, h_factor=1.25, h_c_factor=2.0, eos_set="paper",
                 alpha_water=1.0, beta_water=0.0, mu=1.0e-3,
                 alpha=0.01, beta=0.01, plastic=True, penetration=0.999, friction=0.3,
-                buffer_rows=8, refill_rows=4, reserve=None, dtype="float32", dt=None, safety=0.7,
+                jet_front="round", buffer_rows=8, refill_rows=4, reserve=None, dtype="float32", dt=None, safety=0.7,
                 t_end=120.0e-6, n_frames=24)
 
 RULES = dict(C.SOLID_RULES, abrasive=("choice", ""), dx=("> 0", "particle spacing [m]"),
@@ -67,7 +67,7 @@ RULES = dict(C.SOLID_RULES, abrasive=("choice", ""), dx=("> 0", "particle spacin
              h_c_factor=("> 0", "h_c / d"), eos_set=("choice", ""), alpha_water=(">= 0", "water AV α"),
              beta_water=(">= 0", "water AV β"), mu=(">= 0", "water viscosity [Pa s]"), plastic=("bool", ""),
              penetration=("[0, 1)", "penetration index χ of eq. 23"), friction=(">= 0", "μ of eq. 23's cap"),
-             buffer_rows=("int >= 1", "rows of the inlet buffer"), refill_rows=("int >= 1", "rows per refill"),
+             jet_front=("choice", ""), buffer_rows=("int >= 1", "rows of the inlet buffer"), refill_rows=("int >= 1", "rows per refill"),
              t_end=("> 0", "end time [s]"), n_frames=("int >= 1", "output frames"))
 
 
@@ -80,6 +80,8 @@ def _merge(overrides):
     o["release_height"], o["reserve"] = rh, res
     if o["abrasive"] not in ABRASIVES:
         raise ValueError(f"abrasive = {o['abrasive']!r}: must be one of {ABRASIVES}")
+    if o["jet_front"] not in ("flat", "round"):
+        raise ValueError(f"jet_front = {o['jet_front']!r}: must be 'flat' or 'round'")
     if o["eos_set"] not in P.WATER_MIE_GRUNEISEN:
         raise ValueError(f"eos_set = {o['eos_set']!r}: must be one of {sorted(P.WATER_MIE_GRUNEISEN)}")
     if rh is not None:
@@ -147,6 +149,13 @@ def build(**overrides):
     lot = boundaries.parking_sites(inlet, dx, n_pool)
     fluid_pos = np.concatenate([column, buf, lot[n_col + n_buf:]])
     role = np.concatenate([np.full(n_col, FREE), np.full(n_buf, BUFFER), np.full(n_pool - n_col - n_buf, PARKED)])
+    if o["jet_front"] == "round":
+        # a semicircular head of radius b/2 instead of a flat front (the slots outside it are parked)
+        y_front = column[:, 1].min() - 0.5 * dx
+        head = np.array([x_axis, y_front + 0.5 * b])
+        out_head = (fluid_pos[:, 1] < head[1]) & (np.hypot(*(fluid_pos - head).T) > 0.5 * b) & (role == FREE)
+        role = np.where(out_head, PARKED, role)
+        fluid_pos = np.where(out_head[:, None], lot, fluid_pos)
     rho_f = 1000.0
     slot_mass = rho_f * dx * dx
     fluid_mass = np.where(role == PARKED, 0.0, slot_mass)
