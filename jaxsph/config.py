@@ -50,6 +50,20 @@ def _check_positive(field_name, value):
         raise ValueError(f"{field_name} = {value!r}: must be a finite number > 0")
 
 
+def _check_plane(field_name, plane):
+    """A line ((px, py), (nx, ny)): finite numbers, n a unit vector (DEM walls, inlet, outlets)."""
+    try:
+        (px, py), (nx, ny) = plane
+        ok = all(math.isfinite(float(v)) for v in (px, py, nx, ny))
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise ValueError(f"{field_name} = {plane!r}: must be ((px, py), (nx, ny)) with finite numbers")
+    norm = math.hypot(float(nx), float(ny))
+    if abs(norm - 1.0) > 1e-9:
+        raise ValueError(f"{field_name}: normal {(nx, ny)} has length {norm:.6g}; must be a unit vector")
+
+
 @dataclass(frozen=True)
 class FluidModel:
     """Which fluid terms a scene compiles (eqs. 6–8).
@@ -141,16 +155,7 @@ class DemModel:
         if self.pair_cutoff is not None:
             _check_positive("dem.pair_cutoff", self.pair_cutoff)
         for k, wall in enumerate(self.walls):
-            try:
-                (px, py), (nx, ny) = wall
-                ok = all(math.isfinite(float(v)) for v in (px, py, nx, ny))
-            except (TypeError, ValueError):
-                ok = False
-            if not ok:
-                raise ValueError(f"dem.walls[{k}] = {wall!r}: must be ((px, py), (nx, ny)) with finite numbers")
-            norm = math.hypot(float(nx), float(ny))
-            if abs(norm - 1.0) > 1e-9:
-                raise ValueError(f"dem.walls[{k}]: normal {(nx, ny)} has length {norm:.6g}; must be a unit vector")
+            _check_plane(f"dem.walls[{k}]", wall)
 
 
 @dataclass(frozen=True)
@@ -247,22 +252,6 @@ class RigidModel:
 
     solid_contact: bool = True
     solid_friction_cap: bool = False
-
-
-INLET_ROLES = ("free", "buffer", "parked")  # State.pool.role codes 0, 1, 2 (docs/design.md §10)
-
-
-def _check_plane(field_name, plane):
-    try:
-        (px, py), (nx, ny) = plane
-        ok = all(math.isfinite(float(v)) for v in (px, py, nx, ny))
-    except (TypeError, ValueError):
-        ok = False
-    if not ok:
-        raise ValueError(f"{field_name} = {plane!r}: must be ((px, py), (nx, ny)) with finite numbers")
-    norm = math.hypot(float(nx), float(ny))
-    if abs(norm - 1.0) > 1e-9:
-        raise ValueError(f"{field_name}: normal {(nx, ny)} has length {norm:.6g}; must be a unit vector")
 
 
 @dataclass(frozen=True)

@@ -23,7 +23,7 @@ ERR_POOL = 4  # the inlet's pool had too few parked slots to refill its buffer (
 ERROR_NAMES = {ERR_NAN: "non-finite value", ERR_ESCAPED: "particle left the box",
                ERR_POOL: "inlet pool ran dry"}
 
-# roles of the inlet pool's slots (config.INLET_ROLES)
+# roles of the inlet pool's slots, State.pool.role (config.InletModel, docs/design.md §10)
 FREE, BUFFER, PARKED = 0, 1, 2
 
 

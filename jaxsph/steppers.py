@@ -223,10 +223,7 @@ class InletPool(SubModel):
             new.mass[f0:f1], new.acceleration[f0:f1], new.density_rate[f0:f1])
         names = ("position", "velocity", "density", "mass", "acceleration", "density_rate")
         new = new._replace(pool=pool, **{k: getattr(new, k).at[f0:f1].set(v) for k, v in zip(names, rows)})
-        first = (new.error == 0) & ~ok
-        return new._replace(error=new.error | jnp.where(ok, 0, ERR_POOL),
-                            error_step=jnp.where(first, new.step, new.error_step),
-                            error_particle=jnp.where(first, f0, new.error_particle))
+        return record_error(new, jnp.where(ok, 0, ERR_POOL), f0)
 
 
 def for_scene(cfg) -> tuple:
@@ -262,8 +259,13 @@ def flag_errors(models, state: State, box) -> State:
     bad_nan = bad_nan[0] if len(bad_nan) == 1 else jnp.concatenate(bad_nan)
     bad_out = bad_out[0] if len(bad_out) == 1 else jnp.concatenate(bad_out)
     code = jnp.where(jnp.any(bad_nan), ERR_NAN, 0) | jnp.where(jnp.any(bad_out), ERR_ESCAPED, 0)
+    return record_error(state, code, jnp.argmax(bad_nan | bad_out).astype(jnp.int32))
+
+
+def record_error(state: State, code, particle) -> State:
+    """``state`` with the error bits ``code`` ([] int32, 0: none) added; the first error of a run
+    also records its step and ``particle``."""
     first = (state.error == 0) & (code != 0)
-    particle = jnp.argmax(bad_nan | bad_out).astype(jnp.int32)
     return state._replace(
         error=state.error | code,
         error_step=jnp.where(first, state.step, state.error_step),

@@ -8,7 +8,6 @@ particles (the rigid body's particles through their body, M V) plus that of the 
 what it was, to round-off, with every pairing acting."""
 import dataclasses
 
-import jax.numpy as jnp
 import numpy as np
 import pytest
 

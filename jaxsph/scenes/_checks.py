@@ -205,3 +205,19 @@ def plan_dt(params) -> float:
     if not (math.isfinite(dt) and dt > 0):
         raise ValueError(f"params.dt = {dt!r}: must be a finite number > 0")
     return dt
+
+
+def finish(cfg, params, state, dt=None, safety=None):
+    """params with Δt = ``dt`` (None: ``safety`` × the tightest stability bound, stability.stable_dt;
+    safety None: its default), after checking the state and the Δt. Every scene builder ends here."""
+    import jax.numpy as jnp
+
+    from .. import stability
+
+    stability.check_state(cfg, state)
+    if dt is None:
+        dt = stability.stable_dt(cfg, params, safety=stability.DEFAULT_SAFETY if safety is None else safety,
+                                 state=state)
+    params = params._replace(dt=jnp.asarray(float(dt), cfg.dtype))
+    stability.check_dt(cfg, params, state=state)
+    return params

@@ -26,8 +26,6 @@ def build_solid(name, *, free, support=None, velocity, support_velocity=None, dx
     """(cfg, params, state) of a scene made of solid particles only: ``free`` [n, 2] then ``support``
     [m, 2] (prescribed velocity ``support_velocity``), all of mass ρ0 dx² at rest density ρ0.
     dt: given, or ``safety`` × the tightest stability bound (stability.stable_dt)."""
-    from .. import stability
-
     support = np.zeros((0, 2)) if support is None else np.asarray(support)
     pos = np.concatenate([np.asarray(free), support])
     vel = np.concatenate([np.asarray(velocity).reshape(-1, 2) * np.ones((len(free), 1)),
@@ -42,13 +40,7 @@ def build_solid(name, *, free, support=None, velocity, support_velocity=None, dx
     params = P.Params(fluid=None, gravity=jnp.asarray(gravity, dtype), dt=jnp.asarray(1.0, dtype),
                       solid=solid_params)
     state = make_state(pos, vel, rho0, rho0 * dx * dx, dtype=dtype, solid=make_solid_state(len(pos), dtype))
-    stability.check_state(cfg, state)
-    if dt is None:
-        dt = stability.stable_dt(cfg, params, safety=stability.DEFAULT_SAFETY if safety is None else safety,
-                                 state=state)
-    params = params._replace(dt=jnp.asarray(dt, dtype))
-    stability.check_dt(cfg, params, state=state)
-    return cfg, params, state
+    return cfg, C.finish(cfg, params, state, dt, safety), state
 
 
 def time_plan(defaults, params, t_end=None, n_frames=None):

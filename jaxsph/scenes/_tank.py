@@ -17,10 +17,11 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
-from .. import params as P, stability
+from .. import params as P
 from ..config import FluidModel, Physics, SceneConfig, WallModel
 from ..state import make_state
 from . import _checks as C
+from ._checks import finish  # noqa: F401 (the tank scenes call T.finish)
 from ._geometry import hydrostatic_density, lattice, tank_walls
 
 G = 9.81
@@ -118,15 +119,6 @@ def tank_config(tank: Tank, *, name, physics, dtype, extras, **more) -> SceneCon
     return SceneConfig(name=name, n_fluid=len(tank.fluid_pos), n_wall=len(tank.wall_pos), dx=float(tank.dx),
                        h=float(tank.h), box=tank.box, physics=physics, skin=float(tank.skin), dtype=dtype,
                        extras=tuple(extras), **more)
-
-
-def finish(cfg, params, state, dt=None):
-    """params with Δt = ``dt`` (None: stability.stable_dt), after checking the state and the Δt."""
-    stability.check_state(cfg, state)
-    dt = stability.stable_dt(cfg, params, state=state) if dt is None else float(dt)
-    params = params._replace(dt=jnp.asarray(dt, cfg.dtype))
-    stability.check_dt(cfg, params, state=state)
-    return params
 
 
 def build_tank(*, name, water_width, water_height, tank_width, wall_height, headroom, dx, h_factor,

@@ -138,13 +138,7 @@ def build(**overrides):
                                                   dtype=dtype))
         disk = make_dem_state(np.asarray(centre), r, o["rho_abrasive"], velocity=v0, dtype=dtype)
         state = make_state(pos, velocity, density, mass, dtype=dtype, dem=disk, solid=make_solid_state(n_sol, dtype))
-    from .. import stability
-
-    stability.check_state(cfg, state)
-    dt = stability.stable_dt(cfg, params, safety=o["safety"], state=state) if o["dt"] is None else o["dt"]
-    params = params._replace(dt=jnp.asarray(dt, dtype))
-    stability.check_dt(cfg, params, state=state)
-    return cfg, params, state
+    return cfg, C.finish(cfg, params, state, o["dt"], o["safety"]), state
 
 
 def run_plan(cfg, params, t_end=None, n_frames=None):

@@ -73,9 +73,7 @@ RULES = dict(C.SOLID_RULES, abrasive=("choice", ""), dx=("> 0", "particle spacin
 
 def _merge(overrides):
     o = merge_overrides("awj_impact", overrides, DEFAULTS)
-    for key in ("release_height", "reserve"):  # None or a number, checked below
-        o.setdefault(key, None)
-    rh, res = o.pop("release_height"), o.pop("reserve")
+    rh, res = o.pop("release_height"), o.pop("reserve")  # None or a number, checked below
     o = C.check("awj_impact", o, RULES)
     o["release_height"], o["reserve"] = rh, res
     if o["abrasive"] not in ABRASIVES:
@@ -149,20 +147,24 @@ def build(**overrides):
     lot = boundaries.parking_sites(inlet, dx, n_pool)
     fluid_pos = np.concatenate([column, buf, lot[n_col + n_buf:]])
     role = np.concatenate([np.full(n_col, FREE), np.full(n_buf, BUFFER), np.full(n_pool - n_col - n_buf, PARKED)])
+    centre = np.array([x_axis + o["offset"], y_top + release])
+    # free slots taken out of the column go to their parking sites: outside a semicircular head of
+    # radius b/2 (instead of a flat front), and inside a Type 2 body (its particles take their place)
+    park = np.zeros(n_pool, bool)
     if o["jet_front"] == "round":
-        # a semicircular head of radius b/2 instead of a flat front (the slots outside it are parked)
-        y_front = column[:, 1].min() - 0.5 * dx
-        head = np.array([x_axis, y_front + 0.5 * b])
-        out_head = (fluid_pos[:, 1] < head[1]) & (np.hypot(*(fluid_pos - head).T) > 0.5 * b) & (role == FREE)
-        role = np.where(out_head, PARKED, role)
-        fluid_pos = np.where(out_head[:, None], lot, fluid_pos)
+        head = np.array([x_axis, column[:, 1].min() - 0.5 * dx + 0.5 * b])
+        park |= (fluid_pos[:, 1] < head[1]) & (np.hypot(*(fluid_pos - head).T) > 0.5 * b)
+    if kind == "rigid":
+        park |= np.sum((fluid_pos - centre) ** 2, axis=1) < (r + 0.5 * dx) ** 2
+    park &= role == FREE
+    role = np.where(park, PARKED, role)
+    fluid_pos = np.where(park[:, None], lot, fluid_pos)
     rho_f = 1000.0
     slot_mass = rho_f * dx * dx
     fluid_mass = np.where(role == PARKED, 0.0, slot_mass)
     fluid_rho = np.full(n_pool, rho_f)
     fluid_vel = np.where((role == PARKED)[:, None], 0.0, np.array([0.0, -V]))
 
-    centre = np.array([x_axis + o["offset"], y_top + release])
     v0 = (0.0, -V)
     eos_p = P.water_mie_gruneisen(o["eos_set"], dtype=dtype)
     fluid_model = FluidModel(eos="mie_gruneisen", viscosity="lo_shao" if o["mu"] > 0 else None, negative_pressure="clamp",
@@ -202,11 +204,6 @@ def build(**overrides):
                                  coupling=P.coupling_params(dtype=dtype))
         dem_state = make_dem_state(centre, r, o["rho_abrasive"], velocity=v0, dtype=dtype)
     elif kind == "rigid":
-        inside = (np.sum((fluid_pos - centre) ** 2, axis=1) < (r + 0.5 * dx) ** 2) & (role == FREE)
-        role = np.where(inside, PARKED, role)
-        fluid_pos = np.where(inside[:, None], lot, fluid_pos)
-        fluid_mass = np.where(inside, 0.0, fluid_mass)
-        fluid_vel = np.where(inside[:, None], 0.0, fluid_vel)
         rigid_state, area_j = rigid.make_rigid_disk(centre, r, dx, o["rho_abrasive"], velocity=v0, dtype=dtype)
         rigid_pos, rigid_vel = (np.asarray(a) for a in rigid.particle_kinematics(rigid_state))
         rigid_rho = np.full(len(rigid_pos), rho_f)  # fluid-facing SPH density and mass (test_rigid's convention)
@@ -222,13 +219,7 @@ def build(**overrides):
                        np.concatenate([fluid_mass, np.full(n_sol, rho_cu * dx * dx), rigid_mass]),
                        dtype=dtype, dem=dem_state, solid=make_solid_state(n_sol, dtype), rigid=rigid_state,
                        pool=make_pool_state(role, slot_mass, dtype))
-    from .. import stability
-
-    stability.check_state(cfg, state)
-    dt = stability.stable_dt(cfg, params, safety=o["safety"], state=state) if o["dt"] is None else o["dt"]
-    params = params._replace(dt=jnp.asarray(dt, dtype))
-    stability.check_dt(cfg, params, state=state)
-    return cfg, params, state
+    return cfg, C.finish(cfg, params, state, o["dt"], o["safety"]), state
 
 
 def run_plan(cfg, params, t_end=None, n_frames=None):
@@ -417,7 +408,6 @@ def validate(size="ci", dtype="float32"):
         ]
         n2, spf = run_plan(cfg, params, t_end=half, n_frames=120)
         res2, message = _continue(cfg, params, res, n2, spf)
-        t_end = float(res.frames["time"][-1]) * 2
         out.append(metric(case, "reaches_120us", 1.0 if res2 is not None else 0.0, 1.0, 0.0, **common,
                           passed=res2 is not None, source="stability: no NaN, no particle escaping, to 120 µs",
                           message=message[:400]))
@@ -425,7 +415,8 @@ def validate(size="ci", dtype="float32"):
             continue
         summary[kind] = dict(crater=crater_depth(cfg, state, res2.state), eps=float(res2.frames["max_plastic_strain"][-1]))
         out.append(metric(case, "max_plastic_strain_at_120us", summary[kind]["eps"], 0.13, 0.30, **common,
-                          source="the paper, Fig. 8: maximum plastic strain ≈ 0.13", t_end_us=t_end * 1e6,
+                          source="the paper, Fig. 8: maximum plastic strain ≈ 0.13",
+                          t_end_us=float(res2.frames["time"][-1]) * 1e6,
                           crater_depth_m=summary[kind]["crater"]))
     if len(summary) == 2:
         a, b2 = summary["dem"], summary["rigid"]
