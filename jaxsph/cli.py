@@ -126,17 +126,23 @@ def _run_plan(mod, cfg, params, overrides, n_frames=None):
 
 
 def figure(cfg, frames: dict, series: dict, title: str = ""):
-    """Figure: last-frame snapshot coloured by |v| (host side) and the scalar time series."""
+    """Figure: last-frame snapshot coloured by |v| (host side) and the scalar time series. With an
+    inlet pool (frames["role"]) the parked fluid slots (role 2) are not drawn; a DEM disk is drawn
+    as a circle from frames["dem_position"] (or, in awj_impact's frames, "abrasive_position" with
+    the scene's radius)."""
     from matplotlib.figure import Figure
 
     from . import plotting
+    from .state import PARKED
 
     has_series = bool(series)
     fig = Figure(figsize=(12, 4.5) if has_series else (6.5, 4.5), layout="constrained")
     ax1 = fig.add_subplot(1, 2, 1) if has_series else fig.add_subplot(1, 1, 1)
     position = np.asarray(frames["position"][-1])
     speed = np.linalg.norm(np.asarray(frames["velocity"][-1]), axis=-1)
-    snap = {name: {"position": position[a:b], "|v| [m/s]": speed[a:b]} for name, (a, b) in cfg.phases.items()}
+    shown = np.asarray(frames["role"][-1]) != PARKED if "role" in frames else np.ones(len(position), bool)
+    snap = {name: {"position": position[a:b][shown[a:b]], "|v| [m/s]": speed[a:b][shown[a:b]]}
+            for name, (a, b) in cfg.phases.items()}
     t = np.asarray(frames["time"])
     plotting.plot_phases(snap, "|v| [m/s]" if "fluid" in snap else None, ax=ax1,
                          title=f"{title} t = {t[-1]:.4g} s".strip())
@@ -149,6 +155,11 @@ def figure(cfg, frames: dict, series: dict, title: str = ""):
         radii = np.asarray(frames["dem_radius"][-1]) if "dem_radius" in frames else np.full(len(xy), 2.0 * cfg.dx)
         for (x, y), r in zip(xy, radii):
             ax1.add_patch(Circle((x, y), r, fill=False, color="k", lw=1.2))
+    elif cfg.n_dem and "abrasive_position" in frames:
+        from matplotlib.patches import Circle
+
+        x, y = np.asarray(frames["abrasive_position"][-1])
+        ax1.add_patch(Circle((x, y), cfg.extra("radius", 2.0 * cfg.dx), fill=False, color="k", lw=1.2))
     if has_series:
         ax2 = fig.add_subplot(1, 2, 2)
         if "dem_velocity" in series:

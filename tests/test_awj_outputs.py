@@ -1,4 +1,4 @@
-"""The water-jet case's outputs (scenes/awj_outputs.py).
+"""The water-jet case's outputs (scenes/awj_outputs.py) and `jaxsph run`'s figure of it.
 
 References: the pair counts against an independent all-pairs O(N²) count (numpy distance matrix)
 and, on a square lattice, the exact count Σ_(a,b) (n − |a|)(n − |b|) over the lattice offsets
@@ -10,6 +10,7 @@ import io
 import numpy as np
 import pytest
 
+from jaxsph import cli
 from jaxsph.kernels import SUPPORT
 from jaxsph.scenes import awj_impact as A
 from jaxsph.scenes import awj_outputs as O
@@ -202,3 +203,18 @@ def test_figure_bad_input(scene):
     with pytest.raises(ValueError, match=r"frames: figure_surface needs \['plastic_strain'\], missing"):
         O.figure_surface(cfg, {k: v for k, v in frames.items() if k != "plastic_strain"}, state)
 
+
+def test_cli_figure_leaves_parked_slots_out_and_draws_the_disk(scene):
+    """`jaxsph run awj_impact`'s PNG: the last frame without its parked slots; the DEM disk (from
+    awj_impact's "abrasive_position", its frames have no "dem_position") as a circle of radius R."""
+    cfg, state = scene
+    frames = synthetic_frames(cfg, state)
+    fig = cli.figure(cfg, frames, {"abrasive_distance": frames["abrasive_distance"]}, title=cfg.name)
+    ax = fig.axes[0]
+    assert _points(ax) == int(np.sum(frames["role"][-1] != PARKED))
+    circles = _circles(ax)
+    if cfg.n_dem:
+        assert len(circles) == 1 and circles[0].get_radius() == pytest.approx(cfg.extra("radius"), rel=1e-12)
+        np.testing.assert_allclose(circles[0].center, frames["abrasive_position"][-1], rtol=1e-12)
+    else:
+        assert not circles
