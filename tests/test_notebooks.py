@@ -39,8 +39,9 @@ def test_notebooks_found():
     assert NOTEBOOKS, "no notebooks in notebooks/"
 
 
-# quickstart runs in CI; the sedimentation and abrasive-impact notebooks (65 s and 56 s on the 2-core
-# CI machine, their compiles) are `-m slow` to keep the suite inside CI's limit.
+# quickstart runs in CI; the sedimentation, abrasive-impact and water-jet (awj_impact) notebooks (65 s,
+# 56 s and 53–62 s on the 2-core CI machine, their compiles) are `-m slow` to keep the suite inside
+# CI's limit.
 FAST_NOTEBOOKS = {"quickstart"}
 
 
