@@ -111,7 +111,11 @@ def with_groups(cfg, nbrs, caps: dict | None = None, headroom: float = SPH_HEADR
         return nbrs._replace(groups={})
     caps = dict(caps or {})
     need = group_needs(cfg, nbrs.idx)
-    full = {k: max(int(caps[k]) if caps.get(k) is not None else default_capacity(n, headroom), n, 1)
+    # a group with no pair yet (the jet still above the copper) would get the bare minimum and
+    # overflow, recompiling the first chunk, when the phases meet: it starts at a flat interface's
+    # occupancy instead, half a kernel support, π (2h/dx)² / 2 (10 at h = 1.25 dx)
+    contact = int(math.ceil(0.5 * math.pi * (2.0 * cfg.h / cfg.dx) ** 2))
+    full = {k: max(int(caps[k]) if caps.get(k) is not None else default_capacity(n if n else contact, headroom), n, 1)
             for k, n in need.items()}
     groups, _ = _build_groups_jit(cfg, nbrs.idx, tuple(sorted(full.items())))
     return nbrs._replace(groups=groups)
