@@ -44,6 +44,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from . import diagnostics, integrate, neighbors
+from .compilation import CPU_COMPILER_OPTIONS
 from .driver import SimulationError
 
 AXIS = "members"
@@ -110,17 +111,31 @@ def _worst(caps_list):
     return tuple(max(c[i] for c in caps_list) for i in range(len(caps_list[0])))
 
 
-def allocate_neighbors(cfg, state_batch, caps: Optional[tuple] = None):
+def with_headroom(caps: tuple, headroom: float) -> tuple:
+    """Capacities ``caps`` (as :func:`capacities` returns them) × ``headroom``, each rounded up to a
+    multiple of 8 (the lists' K rule); ValueError for a headroom below 1."""
+    if not (isinstance(headroom, (int, float)) and math.isfinite(headroom) and headroom >= 1.0):
+        raise ValueError(f"headroom = {headroom!r}: must be a finite number >= 1 (1: the members' needs)")
+    return tuple(-(-int(math.ceil(headroom * c)) // 8) * 8 for c in caps)
+
+
+def allocate_neighbors(cfg, state_batch, caps: Optional[tuple] = None, headroom: float = 1.0):
     """Batched neighbour lists at the worst member's capacities (module docstring); the empty
     ``SceneNeighbors`` for scenes that need no list. ``caps`` — ``(K, cell capacity[, Kc, point-list cell
     capacity])`` as :func:`capacities` returns — replaces the search for the worst member (each is
-    still raised to what a member needs at its start). Returns ``(nbrs batch, caps)``. Host side."""
+    still raised to what a member needs at its start). ``headroom`` > 1 multiplies the worst
+    member's needs (:func:`with_headroom`; ignored when ``caps`` is given): a scene whose lists
+    fill up as it runs (a jet splashing on a target) then runs without the overflow, reallocation
+    and recompile of :func:`run_ensemble`, and a differentiable rollout, which cannot reallocate,
+    does not overflow. Returns ``(nbrs batch, caps)``. Host side."""
     first = neighbors.allocate(cfg, member(state_batch, 0))
     if not _capacities(first):
         return first, ()
     states = unstack(state_batch)
     if caps is None:
         caps = _worst([_capacities(neighbors.allocate(cfg, s)) for s in states])
+        if headroom != 1.0:
+            caps = with_headroom(caps, headroom)
     caps = tuple(int(c) for c in caps)
     lists = [_allocate_at(cfg, s, caps) for s in states]
     worst = _worst([_capacities(nb) for nb in lists])  # allocate_* raise K to a member's occupancy
@@ -140,11 +155,11 @@ def _rates(cfg, params, state, nbrs, params_axis):
         params, state, nbrs)
 
 
-def prepare(cfg, params, state_batch, params_axis=None):
+def prepare(cfg, params, state_batch, params_axis=None, caps: Optional[tuple] = None, headroom: float = 1.0):
     """Batched counterpart of ``integrate.prepare``: neighbour lists at the worst member's
-    capacities (:func:`allocate_neighbors`) and every member's initial rates. Returns
-    ``(state batch, nbrs batch)``."""
-    nbrs, _ = allocate_neighbors(cfg, state_batch)
+    capacities (:func:`allocate_neighbors`, with its ``caps`` and ``headroom``) and every member's
+    initial rates. Returns ``(state batch, nbrs batch)``."""
+    nbrs, _ = allocate_neighbors(cfg, state_batch, caps, headroom)
     if _capacities(nbrs):
         state_batch = stack([integrate.align_springs(cfg, s, nb)
                              for s, nb in zip(unstack(state_batch), unstack(nbrs))])
@@ -192,16 +207,34 @@ def _hashable_axes(params_axis):
     return params_axis
 
 
-@functools.partial(jax.jit, static_argnames=("cfg", "n_frames", "steps_per_frame", "save_fn", "checkpoint",
-                                             "params_axis"))
-def batched_rollout(cfg, params, state, nbrs, n_frames: int, steps_per_frame: int,
-                    save_fn: Callable = integrate.default_save, checkpoint: bool = False, params_axis=None):
-    """``jax.vmap`` of ``integrate.rollout`` over the leading member axis of ``state`` and ``nbrs``
-    (and of ``params`` per ``params_axis``); returns batched ``(state, nbrs, frames)``."""
+def _batched_rollout(cfg, params, state, nbrs, n_frames, steps_per_frame, save_fn, checkpoint, params_axis):
     def one(p, s, nb):
         return integrate.rollout(cfg, p, s, nb, n_frames, steps_per_frame, save_fn, checkpoint, AXIS)
 
     return jax.vmap(one, in_axes=(params_axis, 0, 0), axis_name=AXIS)(params, state, nbrs)
+
+
+_BATCHED_STATIC = ("cfg", "n_frames", "steps_per_frame", "save_fn", "checkpoint", "params_axis")
+_BATCHED: dict = {}
+
+
+def batched_rollout(cfg, params, state, nbrs, n_frames: int, steps_per_frame: int,
+                    save_fn: Callable = integrate.default_save, checkpoint: bool = False, params_axis=None):
+    """``jax.vmap`` of ``integrate.rollout`` over the leading member axis of ``state`` and ``nbrs``
+    (and of ``params`` per ``params_axis``); returns batched ``(state, nbrs, frames)``.
+
+    Compiled like the single rollout: with ``compilation.CPU_COMPILER_OPTIONS`` on the CPU backend
+    (decided at the first call; a nested call under another trace is a plain jit), so batched and
+    one-after-another timings compare the same code generation (with XLA's default CPU emitters
+    the batched jet ran 1.14x the sequential time, 3 members; see scripts/awj_ensemble.py)."""
+    nested = any(isinstance(x, jax.core.Tracer) for x in jax.tree_util.tree_leaves((params, state, nbrs)))
+    key = "nested" if nested else "top"
+    f = _BATCHED.get(key)
+    if f is None:
+        opts = CPU_COMPILER_OPTIONS if not nested and jax.default_backend() == "cpu" else None
+        f = _BATCHED[key] = jax.jit(_batched_rollout, static_argnames=_BATCHED_STATIC, compiler_options=opts)
+    return f(cfg, params, state, nbrs, n_frames=n_frames, steps_per_frame=steps_per_frame, save_fn=save_fn,
+             checkpoint=checkpoint, params_axis=params_axis)
 
 
 class EnsembleResult(NamedTuple):
