@@ -1,0 +1,107 @@
+"""Release-position ensemble of the jet case (awj_impact, Type 1 abrasive): the abrasive's offset
+across the jet vmapped in one compiled rollout (member axis sharded over the visible devices), its
+impact speed, crater depth and peak plastic strain against the offset, the batched wall time
+against the members one after another, and the largest difference of a member from its own
+single run (driver.run). One JSON object per line: one per member, then "awj_ensemble_vs_single",
+then "awj_ensemble_timing".
+
+    python scripts/awj_ensemble.py [--size tiny|ci|full] [--members 8] [--t-end 0.9e-6] [--frames 18]
+                                   [--dtype float32] [--span 0.8] [--repeats 1] [--devices 1]
+
+--size tiny: tests/test_inlet.py's small jet with the abrasive 0.3 mm above the copper (contact at
+~0.6 µs); ci: the validation's dx = 0.12 mm; full: the paper's dx = 0.06 mm (hours on a CPU).
+--devices N asks XLA for N host devices (set before JAX starts) and shards the members over them.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--size", default="tiny")
+    ap.add_argument("--members", type=int, default=8)
+    ap.add_argument("--t-end", type=float, default=0.9e-6, help="end time [s]")
+    ap.add_argument("--frames", type=int, default=18)
+    ap.add_argument("--dtype", default="float32")
+    ap.add_argument("--span", type=float, default=0.8, help="offsets from -span to +span x the largest one")
+    ap.add_argument("--repeats", type=int, default=1, help="timed repeats of each way (the minimum is reported)")
+    ap.add_argument("--headroom", type=float, default=1.4, help="neighbour capacities x the worst member's needs")
+    ap.add_argument("--devices", type=int, default=1, help="XLA host devices (CPU) to shard the members over")
+    a = ap.parse_args(argv)
+    for name in ("members", "frames", "repeats", "devices"):
+        if getattr(a, name) < 1:
+            raise ValueError(f"--{name} = {getattr(a, name)}: must be an integer >= 1")
+    if not a.t_end > 0:
+        raise ValueError(f"--t-end = {a.t_end}: must be > 0 [s]")
+    if a.devices > 1:
+        os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "")
+                                   + f" --xla_force_host_platform_device_count={a.devices}").strip()
+    import jax
+
+    if a.dtype == "float64":
+        jax.config.update("jax_enable_x64", True)
+    import numpy as np
+
+    from jaxsph import awj_study, driver, ensemble, integrate
+    from jaxsph.scenes import awj_impact as A
+
+    over = dict(awj_study.size_overrides(a.size), dtype=a.dtype)
+    offs = awj_study.offsets(a.members, a.span, **over)
+    cfg, params, states = awj_study.build_members(offs, **over)
+    n_frames, spf = A.run_plan(cfg, params, t_end=a.t_end, n_frames=a.frames)
+    save = A.make_save(cfg, fields=False)
+    batch0 = ensemble.stack(states)
+    batch, nbrs = ensemble.prepare(cfg, params, batch0, headroom=a.headroom)
+    kw = dict(n_frames=n_frames, steps_per_frame=spf, save_fn=save)
+    traces = integrate.trace_count()
+    res = ensemble.run_ensemble(cfg, params, batch, nbrs, **kw)
+    caps = ensemble.capacities(res.nbrs)
+    if res.recomputed:  # the lists the batch finally ran with, for the single runs and the timing
+        nbrs, _ = ensemble.allocate_neighbors(cfg, batch, caps)
+    for i, o in enumerate(offs):
+        m = awj_study.member_metrics(cfg, states[i], ensemble.member(res.state, i), ensemble.member(res.frames, i))
+        print(json.dumps(dict(case="awj_ensemble_member", size=a.size, offset_mm=float(o) * 1e3, **m)), flush=True)
+
+    # the members alone (driver.run from the same prepared state and lists) against the batch
+    worst, worst_key = 0.0, ""
+    rebuilds_single = []
+    for i in range(a.members):
+        single = driver.run(cfg, params, ensemble.member(batch, i), nbrs=ensemble.member(nbrs, i),
+                            frames_per_chunk=n_frames, progress=False, **kw)
+        rebuilds_single.append(int(single.nbrs.sph.rebuilds))
+        out = ensemble.member(res.state, i)
+        for key in ("position", "velocity", "density"):
+            x, y = np.asarray(getattr(out, key)), np.asarray(getattr(single.state, key))
+            d = float(np.max(np.abs(x - y)) / np.max(np.abs(y)))
+            if d > worst:
+                worst, worst_key = d, f"state.{key}"
+        for key in ("abrasive_velocity", "abrasive_position", "max_plastic_strain", "plastic_work"):
+            x, y = np.asarray(res.frames[key][i]), np.asarray(single.frames[key])
+            d = float(np.max(np.abs(x - y)) / max(np.max(np.abs(y)), 1e-300))
+            if d > worst:
+                worst, worst_key = d, f"frames.{key}"
+    refills = int(np.sum(np.diff(np.asarray(res.frames["pool_buffer"][0])) > 0))
+    print(json.dumps(dict(case="awj_ensemble_vs_single", size=a.size, dtype=a.dtype, members=a.members,
+                          max_rel_diff=worst, where=worst_key, capacities=list(caps), recomputed=res.recomputed,
+                          rebuilds_batched=np.asarray(res.nbrs.sph.rebuilds).tolist(),
+                          rebuilds_single=rebuilds_single, refill_frames=refills,
+                          rollout_traces=integrate.trace_count() - traces)), flush=True)
+
+    timing = ensemble.time_ensemble(cfg, params, batch, nbrs, repeats=a.repeats, **kw)
+    steps = n_frames * spf
+    n = cfg.n_sph
+    print(json.dumps(dict(case="awj_ensemble_timing", size=a.size, dtype=a.dtype, backend=jax.default_backend(),
+                          devices=timing["n_devices"], members=a.members, particles=n, n_fluid_slots=cfg.n_fluid,
+                          steps=steps, t_end_us=steps * float(params.dt) * 1e6,
+                          batched_s=timing["batched_s"], sequential_s=timing["sequential_s"],
+                          batched_over_sequential=timing["batched_s"] / timing["sequential_s"],
+                          particle_steps_per_s_batched=a.members * n * steps / timing["batched_s"],
+                          particle_steps_per_s_sequential=a.members * n * steps / timing["sequential_s"])),
+          flush=True)
+
+
+if __name__ == "__main__":
+    main()
