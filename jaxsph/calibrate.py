@@ -145,7 +145,8 @@ def make_loss(cfg, state, nbrs, n_frames: int, steps_per_frame: int, save_fn: Ca
         shape of ``target``. Use a module-level function (or one object reused) so repeated calls
         hit the compile cache.
     scale: normaliser of the squared error (default ``mean(target²)``).
-    Differentiate with ``jax.grad(loss)(theta, params)``; ``theta`` from :func:`to_theta`.
+    Differentiate with ``jax.grad(loss)(theta, params)``, or ``loss.value_and_grad(theta, params)``
+    (the compiled program of :func:`calibrate`); ``theta`` from :func:`to_theta`.
     """
     names = tuple(names)
     f = _objective(cfg, n_frames, steps_per_frame, save_fn, observable, names, checkpoint)
@@ -157,7 +158,14 @@ def make_loss(cfg, state, nbrs, n_frames: int, steps_per_frame: int, save_fn: Ca
             raise ValueError(f"theta: keys {sorted(theta)} must be exactly the calibrated names {list(names)}")
         return f(theta, params, state, nbrs, target, scale)[0]
 
+    def value_and_grad(theta, params):
+        """``(loss, d loss / d theta)`` in the compiled program :func:`calibrate` uses for the same
+        problem (one compile serves a gradient check and the fit)."""
+        (value, _), grads = _value_and_grad(f)(theta, params, state, nbrs, target, scale)
+        return value, grads
+
     loss.names = names
+    loss.value_and_grad = value_and_grad
     return loss
 
 
