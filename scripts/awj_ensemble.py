@@ -74,12 +74,12 @@ def main(argv=None):
         rebuilds_single.append(int(single.nbrs.sph.rebuilds))
         out = ensemble.member(res.state, i)
         for key in ("position", "velocity", "density"):
-            x, y = np.asarray(getattr(out, key)), np.asarray(getattr(single.state, key))
+            x, y = (np.asarray(v, np.float64) for v in (getattr(out, key), getattr(single.state, key)))
             d = float(np.max(np.abs(x - y)) / np.max(np.abs(y)))
             if d > worst:
                 worst, worst_key = d, f"state.{key}"
         for key in ("abrasive_velocity", "abrasive_position", "max_plastic_strain", "plastic_work"):
-            x, y = np.asarray(res.frames[key][i]), np.asarray(single.frames[key])
+            x, y = np.asarray(res.frames[key][i], np.float64), np.asarray(single.frames[key], np.float64)
             d = float(np.max(np.abs(x - y)) / max(np.max(np.abs(y)), 1e-300))
             if d > worst:
                 worst, worst_key = d, f"frames.{key}"
