@@ -49,7 +49,8 @@ def main(argv=None):
     jax.config.update("jax_enable_x64", True)
     import optax
 
-    from jaxsph import awj_study, calibrate, ensemble, integrate, neighbors
+    from jaxsph import calibrate, ensemble, integrate, neighbors
+    from jaxsph.scenes import awj_study
     from jaxsph import params as P
     from jaxsph.scenes import awj_impact as A
 

@@ -45,7 +45,8 @@ def main(argv=None):
         jax.config.update("jax_enable_x64", True)
     import numpy as np
 
-    from jaxsph import awj_study, driver, ensemble, integrate
+    from jaxsph import driver, ensemble, integrate
+    from jaxsph.scenes import awj_study
     from jaxsph.scenes import awj_impact as A
 
     over = dict(awj_study.size_overrides(a.size), dtype=a.dtype)

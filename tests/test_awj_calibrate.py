@@ -4,7 +4,7 @@ Dallavalle C_d = (cd_a + cd_b/sqrt(Re))²: params.coupling.cd_a, cd_b; the disk 
 the dilute branch) and the contact constants of eq. 23 (params.dem.penetration χ, params.dem.friction
 μ), float64.
 
-Scene: jaxsph.awj_study.TINY with the abrasive released 0.2 mm above the copper (0.02 mm above
+Scene: jaxsph.scenes.awj_study.TINY with the abrasive released 0.2 mm above the copper (0.02 mm above
 eq. 23's range, R + d_ini = 0.18 mm) and 0.03 mm off the jet axis; 6 frames x 25 steps = 150 steps
 (0.32 µs): the stagnation zone's drag, the contact from ~step 50 on, the first plastic strain.
 
@@ -27,9 +27,10 @@ import numpy as np
 import optax
 import pytest
 
-from jaxsph import awj_study, calibrate, ensemble, integrate, neighbors
+from jaxsph import calibrate, ensemble, integrate, neighbors
 from jaxsph import params as P
 from jaxsph.scenes import awj_impact as A
+from jaxsph.scenes import awj_study
 
 NAMES = ("coupling.cd_a", "coupling.cd_b", "dem.penetration", "dem.friction")
 STEP = {"coupling.cd_a": 1e-4, "coupling.cd_b": 1e-4, "dem.penetration": 1e-7, "dem.friction": 1e-4}

@@ -1,7 +1,7 @@
 """Release-position ensemble of the jet case (issue #12 item 5): awj_impact with a Type 1 abrasive,
 members over the abrasive's offset across the jet, one vmapped rollout (jaxsph.ensemble), float64.
 
-Scene: jaxsph.awj_study.TINY (tests/test_inlet.py's small jet: 6 columns at dx = 0.06 mm onto
+Scene: jaxsph.scenes.awj_study.TINY (tests/test_inlet.py's small jet: 6 columns at dx = 0.06 mm onto
 1.44 mm x 0.36 mm of copper; the abrasive 0.3 mm above the copper, contact at ~0.6 µs) with
 refill_rows = 1, so the buffer is refilled (slots jump from the parking lot to the inlet, a forced
 neighbour rebuild) every row, ~140 steps at 200 m/s. Three members: offsets −o and +o at V = 200 m/s
@@ -18,7 +18,8 @@ search at the final positions.
 import numpy as np
 import pytest
 
-from jaxsph import awj_study, driver, ensemble, integrate
+from jaxsph import driver, ensemble, integrate
+from jaxsph.scenes import awj_study
 from jaxsph.scenes import awj_impact as A
 
 from test_neighbors import brute_pairs, list_pairs

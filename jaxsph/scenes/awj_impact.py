@@ -89,9 +89,10 @@ def _merge(overrides):
     if res is not None:
         C.integer("reserve", res, 0, "parked slots beyond the start-up estimate")
     C.at_least("width", o["width"], 4 * o["jet_width"], "copper width [m]", lo_text="4 jet widths")
-    if abs(o["offset"]) + 0.5 * o["diameter"] > 0.5 * o["jet_width"]:
+    b = round(o["jet_width"] / o["dx"]) * o["dx"]  # the jet the lattice builds: round(b/dx) columns
+    if abs(o["offset"]) + 0.5 * o["diameter"] > 0.5 * b + 1e-9 * o["dx"]:
         raise ValueError(f"offset = {o['offset']!r}: the abrasive (R = {0.5 * o['diameter']}) must lie inside the "
-                         f"jet (|offset| + R <= b/2 = {0.5 * o['jet_width']})")
+                         f"jet (|offset| + R <= b/2 = {0.5 * b:.6g} m, b = {round(b / o['dx'])} columns of dx)")
     return o
 
 

@@ -1,6 +1,6 @@
 """Studies on the jet scene ``awj_impact`` (issue #12, items 5 and 6): the release-position ensemble
-and the calibration of the drag and contact constants. Kept apart from the scene module (whose
-physics is being changed elsewhere); nothing here changes what the scene builds.
+and the calibration of the drag and contact constants, apart from the scene module: nothing here
+changes what the scene builds.
 
 * :data:`SIZES`: the geometries the scripts and tests run. ``"tiny"`` is ``tests/test_inlet.py``'s
   small jet (6 columns at the paper's dx onto 1.44 mm x 0.36 mm of copper) with the abrasive
@@ -20,7 +20,7 @@ import dataclasses
 import jax
 import numpy as np
 
-from .scenes import awj_impact as A
+from . import awj_impact as A
 
 TINY = dict(width=1.44e-3, height=0.36e-3, base_layers=2, jet_width=0.36e-3, release_height=0.3e-3)
 SIZES = {"tiny": TINY, "ci": dict(A.CI), "full": {}}
@@ -34,13 +34,11 @@ def size_overrides(size: str) -> dict:
 
 
 def max_offset(**overrides) -> float:
-    """Largest |offset| [m] the scene accepts for these overrides: the abrasive inside the jet,
-    |offset| + R <= b/2, with b the smaller of the nominal jet width (the scene's check) and the
-    lattice's cols × dx (the jet the build makes)."""
+    """Largest |offset| [m] the scene accepts for these overrides: the abrasive inside the jet the
+    lattice builds, |offset| + R <= b/2 with b = round(b_nominal/dx) dx (awj_impact's check)."""
     o = dict(A.DEFAULTS, **overrides)
-    dx, b = float(o["dx"]), float(o["jet_width"])
-    b_lattice = int(round(b / dx)) * dx
-    return 0.5 * min(b, b_lattice) - 0.5 * float(o["diameter"])
+    dx = float(o["dx"])
+    return 0.5 * int(round(float(o["jet_width"]) / dx)) * dx - 0.5 * float(o["diameter"])
 
 
 def offsets(n: int, span: float = 0.8, **overrides) -> np.ndarray:
