@@ -7,6 +7,8 @@ elastic slab (held by support rows) rests on it: the fluid's force on the slab i
 weight (less what the side walls carry) and the slab's mean vertical stress is the hydrostatic
 load ρ_w g H plus its own weight above each row.
 """
+import dataclasses
+
 import jax
 import numpy as np
 import pytest
@@ -77,6 +79,46 @@ def test_momentum_is_conserved_through_the_impact(impact_run):
     p_solid = (m[nf:] * res.frames["velocity"][-1][nf:]).sum(0)
     assert p_solid[1] < -0.05 * abs(p0[1])
     assert np.abs(p_frames - p0).max() <= 1e-11 * np.abs(m * np.asarray(state.velocity)).sum()
+
+
+def _energy(cfg, params, state):
+    """Kinetic + the water's EOS energy + the block's volumetric and deviatoric elastic energy [J/m]
+    (both EOS linear, P = c0² (ρ − ρ0): e = c0² (ln(ρ/ρ0) + ρ0/ρ − 1) per unit mass; deviatoric
+    (τ_xx² + τ_yy² + τ_zz² + 2 τ_xy²) / (4 G ρ) per unit mass, plane strain)."""
+    m, v, rho = (np.asarray(a) for a in (state.mass, state.velocity, state.density))
+    nf = cfg.n_fluid
+
+    def eos(rho, ep):
+        c2, r0 = float(ep.c0) ** 2, float(ep.rho0)
+        return c2 * (np.log(rho / r0) + r0 / rho - 1.0)
+
+    tau = np.asarray(state.solid.stress)
+    dev = (tau[:, 0] ** 2 + tau[:, 1] ** 2 + tau[:, 3] ** 2 + 2 * tau[:, 2] ** 2) / (4 * float(params.solid.shear_modulus))
+    return (0.5 * np.sum(m * np.sum(v * v, axis=1)) + np.sum(m[:nf] * eos(rho[:nf], params.fluid.eos))
+            + np.sum(m[nf:] * (eos(rho[nf:], params.solid.eos) + dev / rho[nf:])))
+
+
+def test_energy_is_conserved_through_the_impact_without_dissipation():
+    # conservation of energy: with Π off on both sides and across (α = β = 0) and no artificial
+    # stress, the interface's pair forces do work only through the water's EOS (its density sees
+    # the block's motion) and the block's deviatoric stress (its velocity gradient sees the water's):
+    # measured drift 1.4e-4 of the initial kinetic energy over 200 steps. The former interface (both
+    # pressures in the bracket, the block's density also seeing the water) gained 2.6 %.
+    cfg, params, state = water_on_block(speed=0.5)
+    physics = dataclasses.replace(cfg.physics, solid=dataclasses.replace(cfg.physics.solid, artificial_stress=False,
+                                                                          artificial_viscosity=False),
+                                  fluid=dataclasses.replace(cfg.physics.fluid, artificial_viscosity=False))
+    cfg = dataclasses.replace(cfg, physics=physics)
+    params = params._replace(fluid=params.fluid._replace(alpha=np.asarray(0.0), beta=np.asarray(0.0)))
+    state, nbrs = integrate.prepare(cfg, params, state)
+    # integrate.rollout, not run: run's input checks refuse a fluid without dissipation (it goes
+    # unstable in a tank over seconds; 200 steps here are 0.02 s)
+    end, _, _ = integrate.rollout(cfg, params, state, nbrs, 4, 50)
+    ke0 = 0.5 * float(np.sum(np.asarray(state.mass) * np.sum(np.asarray(state.velocity) ** 2, axis=1)))
+    e0, e1 = _energy(cfg, params, state), _energy(cfg, params, end)
+    assert abs(e1 - e0) < 5e-4 * ke0
+    # the impact happened: 9 % of the kinetic energy went into the EOS and elastic energies
+    assert 0.5 * float(np.sum(np.asarray(end.mass) * np.sum(np.asarray(end.velocity) ** 2, axis=1))) < 0.95 * ke0
 
 
 def test_coupled_scene_with_a_solid_is_accepted_and_staged():

@@ -2,21 +2,25 @@
 (traced only when a scene has both water and a solid).
 
 Formulation (the same pair bracket in both directions, so momentum is exact): for a fluid
-particle a and a solid particle b, or the other way round,
+particle f and a solid particle s, the acceleration of either from the other is
 
-    dv_a/dt = Σ_b m_b [ −(P_a/ρ_a² + P_b/ρ_b²) I + (τ_a + τ_b)/(ρ_a ρ_b) − Π_ab I ] · ∇_a W_ab,
+    dv_a/dt = Σ_b m_b [ −P_f/(ρ_f ρ_s) I + τ_s/(ρ_f ρ_s) − Π_fs I ] · ∇_a W_ab,
 
-eq. 10's bracket with τ = 0 on the fluid side: each phase's pressure from its own EOS (the fluid's
-at ρ = ρ̄, eq. 8 or the low-Mach EOS; the solid's eq. 13), the solid's deviatoric stress acting
-on the fluid (traction continuity), Π_ab Monaghan's with the fluid's α, β and c0 (the fluid is
-the soft side; one Π for both directions). The fluid's density sees the solid's motion,
-dρ_a/dt += ρ_a Σ_b (m_b/ρ_b) v_ab·∇_a W_ab over its solid neighbours (eq. 6), and the solid's
-density and velocity gradient (eq. 9, eq. 11's rates; stage ``solid``) see the fluid's: each
-side's pressure and stress then do work only through its own EOS and elastic energy, as in a
-single-phase pair (with solid-only kinematics a water layer on an elastic slab gained energy
-until it blew up). The artificial stress stays solid–solid. No laminar viscosity or δ-diffusion
-across the interface (the densities differ ×9 between water and copper). The wall rows take no
-part. AV work on the solid side is counted in its heat (half of each pair's).
+the fluid's pressure (from its EOS at ρ = ρ̄, eq. 8 or the low-Mach EOS) pushing on the solid, the
+solid's deviatoric stress acting on the fluid (traction continuity), Π_fs Monaghan's with the
+fluid's α, β and c0 (the fluid is the soft side; one Π for both directions). Energy: the fluid's
+density sees the solid's motion, dρ_f/dt += ρ_f Σ_s (m_s/ρ_s) v_fs·∇_f W over its solid neighbours
+(eq. 6), so the work of the pressure term is exactly its EOS energy; the solid's velocity
+gradient (eq. 11's rates, stage ``solid``) sees the fluid's motion, so the work of the τ term is
+exactly its elastic energy. The solid's own pressure (eq. 13) does not act across: its density
+(eq. 9) sees only solid neighbours. Measured in awj_impact (CI size, Type 1, 120 µs): with the
+solid's continuity over the fluid too and the bracket −(P_f/ρ_f² + P_s/ρ_s²), the film's
+particle noise advected past the copper at 200 m/s made ±100–500 MPa of pressure noise in its top
+row (K = 139 GPa), which pushed every other surface particle up to 6 dx out of the surface and,
+at the paper's dx, off it at ~75 µs; with this form the top row stays within 0.07 dx of its
+initial height away from the crater. The artificial stress stays solid–solid. No laminar
+viscosity or δ-diffusion across the interface. The wall rows take no part. AV work on the solid
+side is counted in its heat (half of each pair's).
 """
 from __future__ import annotations
 
@@ -24,7 +28,7 @@ import jax.numpy as jnp
 
 from .. import fluid, neighbors, pairs
 from ..kernels import get_kernel
-from .common import SOLID_PHASES, make_pressure, make_solid_pressure
+from .common import SOLID_PHASES, make_pressure
 
 
 def active(cfg) -> bool:
@@ -36,7 +40,6 @@ def make(cfg):
     sides, the fluid rows' density rate over their solid neighbours and the solid's AV heat."""
     kernel = get_kernel(cfg.kernel)
     fluid_pressure = make_pressure(cfg)
-    solid_pressure = make_solid_pressure(cfg)
     h, n = cfg.h, cfg.n_sph
     s0, s1 = cfg.solid_range
     solid_rows = tuple(p for p in SOLID_PHASES if p in cfg.phases)
@@ -50,7 +53,11 @@ def make(cfg):
             rho_b = blk.col("rho")
             v_dot_x = pairs.dot(dv, geom.dx)
             inv_rr = 1.0 / (rho_a[:, None] * rho_b)
-            iso = -(blk.row("prho") + blk.col("prho"))
+            # the fluid's pressure alone, P_f / (ρ_f ρ_s) (prho holds the fluid's P/ρ²)
+            if fluid_side:
+                iso = -blk.row("prho") * (rho_a[:, None] / rho_b)
+            else:
+                iso = -blk.col("prho") * (rho_b / rho_a[:, None])
             pi = fluid.artificial_viscosity(v_dot_x, fluid.pair_factors(geom, rho_a, rho_b, h), h, c0, alpha, beta)
             iso = iso - pi
             s_xx = iso + (tau_a[:, 0:1] + blk.col("tau_xx")) * inv_rr
@@ -75,8 +82,8 @@ def make(cfg):
         sph = neighbors.sph_part(nbrs)
         density = state.density
         # the fluid's pressure at its actual density ρ̄/ε near a coupled disk (eq. 4), as in stage fluid
-        prho = (fluid_pressure(params, density, rates.shared.get("porosity")) / (density * density)).at[s0:s1].set(
-            solid_pressure(params, density[s0:s1]) / (density[s0:s1] ** 2))
+        # (only the fluid's entries are read: the solid's pressure does not act across)
+        prho = (fluid_pressure(params, density, rates.shared.get("porosity")) / (density * density)).at[s0:s1].set(0.0)
         tau = jnp.zeros((n, 3), density.dtype).at[s0:s1].set(state.solid.stress[:, :3])  # 0 in the fluid
         cols = pairs.Columns(cfg, state.position, state.velocity, state.mass)
         cols.add("rho", density, 1.0).add("prho", prho)

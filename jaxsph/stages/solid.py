@@ -9,12 +9,15 @@ f_ab^n (R_a + R_b) of Gray et al. 2001 when declared), the velocity gradient
 ∂v^α/∂x^β|_a = Σ_b (m_b/ρ_b)(v_b − v_a)^α ∂W_ab/∂x_a^β, and the stress rate of eq. 11.
 Every pair term is antisymmetric in (a, b), so solid–solid pairs conserve linear momentum.
 
-Neighbour phases: the momentum sums see the solid and support only (the fluid's force is stage
-``interface``'s, a rigid abrasive's eq. 23's); the kinematics (continuity, velocity gradient, M)
+Neighbour phases: the momentum sums and the continuity see the solid and support only (the
+fluid's force is stage ``interface``'s, a rigid abrasive's eq. 23's); the velocity gradient and M
 see the solid, the support and — with water in the scene — the fluid, so that the work of the
-fluid–solid pair forces on the solid's pressure and deviatoric stress is matched by its EOS and
-elastic energy (a solid-only continuity left it unmatched, and a water layer on an elastic slab
-gained energy until it blew up).
+interface's deviatoric traction is matched by the elastic energy. The solid's density does not see
+the fluid: the copper's EOS is ~60× stiffer than the water's (ρc² 139 against 2.2 GPa), so with the
+fluid in its continuity the water film's particle-scale coverage noise, advected past the surface
+at 200 m/s, became ±0.1–0.6 % of density, ±100–500 MPa of pressure in the copper's top row, and
+pushed surface particles out of it (measured in awj_impact; stage interface's docstring). The
+interface's pressure is then the fluid's alone, whose work its own continuity matches.
 """
 from __future__ import annotations
 
@@ -102,7 +105,8 @@ def make(cfg):
             rho_b = blk.col("rho")
             m_b = blk.mass(SOLID_PHASES)
             vol_k = kinematic_volume(blk)
-            cont, v_dot_x = fluid.continuity_terms(vol_k, geom, dv)  # eq. 9 (× ρ_a after the sum)
+            # eq. 9 over the solid neighbours only (× ρ_a after the sum; see the module docstring)
+            cont, v_dot_x = fluid.continuity_terms(m_b / rho_b, geom, dv)
             l_terms = [] if recon else _gradient_terms(vol_k, geom, dv)
             # eq. 10 split into the a- and b-particle parts A_ab, B_ab of its bracket:
             # dv_a/dt = Σ_b m_b (A_ab + B_ab) · ∇_a W_ab (+ Π and artificial stress, uncorrected)
