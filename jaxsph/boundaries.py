@@ -85,10 +85,7 @@ def pool_step(cfg, params, pool, position, velocity, density, mass, acceleration
 
     crossed = (role == BUFFER) & (s <= 0.0)
     role = jnp.where(crossed, FREE, role)
-    left = jnp.zeros_like(crossed)
-    for p, n in model.outlets:
-        left = left | ((position - jnp.asarray(p, dtype)) @ jnp.asarray(n, dtype) > 0.0)
-    outflow = (role == FREE) & left
+    outflow = (role == FREE) & past_outlets(model, position)
     role = jnp.where(outflow, PARKED, role)
 
     # 4. refill (a select over the pool, no branch: O(P) per step)
@@ -131,10 +128,65 @@ def pool_step(cfg, params, pool, position, velocity, density, mass, acceleration
     return pool, position, velocity, density, mass, acceleration, density_rate, pool_ok
 
 
+
+# ---- abrasive bodies that leave through an outlet (issue #12 item 2) --------------------------
+
+def past_outlets(model, position):
+    """[B] bool: ``position`` [B, 2] past any of ``model``'s outlets ((x − p)·n > 0)."""
+    out = jnp.zeros(position.shape[:1], bool)
+    for p, n in model.outlets:
+        out = out | ((position - jnp.asarray(p, position.dtype)) @ jnp.asarray(n, position.dtype) > 0.0)
+    return out
+
+
+def park_bodies(cfg, pool, time, centre):
+    """The outlet rule for the abrasive bodies, at the end of a step: a body in the domain whose
+    centre (``centre`` [B, 2]: the DEM disks, then the rigid bodies) is past an outlet leaves the
+    physics: it is counted (``pool.bodies_out``, ``pool.body_exit_time`` = ``time``) and from now on
+    held at its site ``inlet.body_parking[k]``. Returns (pool, parked [B] bool: parked now or
+    before, sites [B, 2]). The site is beyond the reach of every live particle (the scene's
+    geometry: ``awj_impact`` puts it past the left outlet by more than the body's interaction
+    range), so every pair term between the parked body and a live particle is exactly zero (compact
+    kernels, eq. 23's finite range); :func:`hold_disks` / :func:`hold_rigid` keep it there at rest."""
+    model = cfg.physics.inlet
+    was = pool.body_exit_time >= 0.0
+    leaving = past_outlets(model, centre) & ~was
+    pool = pool._replace(bodies_out=pool.bodies_out + jnp.sum(leaving, dtype=jnp.int32),
+                         body_exit_time=jnp.where(leaving, time, pool.body_exit_time))
+    return pool, was | leaving, jnp.asarray(model.body_parking, centre.dtype).reshape(-1, 2)
+
+
+def hold_disks(disks, parked, site):
+    """DEM disks ``parked`` [M] moved to ``site`` [M, 2] at rest, their loads and contact histories
+    cleared and the coupling's disk fields at their no-fluid values (ε_i = 1, u_f = 0, F = 0): the
+    forces of the next evaluation are ignored (the step's kick is undone here)."""
+    p1, p2 = parked[:, None], parked
+    zero2 = jnp.zeros_like(disks.velocity)
+    return disks._replace(
+        position=jnp.where(p1, site, disks.position), velocity=jnp.where(p1, zero2, disks.velocity),
+        omega=jnp.where(p2, 0.0, disks.omega), acceleration=jnp.where(p1, zero2, disks.acceleration),
+        angular_acceleration=jnp.where(p2, 0.0, disks.angular_acceleration),
+        wall_spring=jnp.where(p1, 0.0, disks.wall_spring), pair_spring=jnp.where(p1, 0.0, disks.pair_spring),
+        fluid_force=jnp.where(p1, zero2, disks.fluid_force), porosity=jnp.where(p2, 1.0, disks.porosity),
+        fluid_velocity=jnp.where(p1, zero2, disks.fluid_velocity))
+
+
+def hold_rigid(bodies, parked, site):
+    """Rigid bodies ``parked`` [B] moved to ``site`` [B, 2] at rest (their angle kept), loads
+    cleared; the caller places their particles with ``rigid.particle_kinematics``."""
+    p1, p2 = parked[:, None], parked
+    zero2 = jnp.zeros_like(bodies.velocity)
+    return bodies._replace(
+        position=jnp.where(p1, site, bodies.position), velocity=jnp.where(p1, zero2, bodies.velocity),
+        omega=jnp.where(p2, 0.0, bodies.omega), acceleration=jnp.where(p1, zero2, bodies.acceleration),
+        angular_acceleration=jnp.where(p2, 0.0, bodies.angular_acceleration),
+        contact_force=jnp.where(p1, zero2, bodies.contact_force), fluid_force=jnp.where(p1, zero2, bodies.fluid_force))
+
 def pool_counts(pool, fluid_mass) -> dict:
     """Per-frame accounting of a pool (jit-safe; ``fluid_mass`` [P] the fluid rows' State.mass):
-    slots in each role, the inflow and outflow counts and masses since t = 0, and the in-domain
-    mass Σ m over the free slots. inflow − outflow − Δ(in-domain) = 0: exactly in the counts, to
+    slots in each role, the inflow and outflow counts and masses since t = 0, the in-domain
+    mass Σ m over the free slots, and the abrasive bodies parked at an outlet (``bodies_out``; with
+    bodies, ``body_exit_time`` [B], −1 for a body in the domain). inflow − outflow − Δ(in-domain) = 0: exactly in the counts, to
     round-off in the masses."""
     from .state import BUFFER, FREE, PARKED
 
@@ -145,4 +197,5 @@ def pool_counts(pool, fluid_mass) -> dict:
             "pool_inflow": pool.inflow, "pool_outflow": pool.outflow,
             "domain_mass": jnp.sum(jnp.where(free, fluid_mass, 0.0)), "inflow_mass": pool.inflow_mass,
             "outflow_mass": pool.outflow_mass, "inflow_momentum": pool.inflow_momentum,
-            "outflow_momentum": pool.outflow_momentum}
+            "outflow_momentum": pool.outflow_momentum, "bodies_out": pool.bodies_out,
+            **({"body_exit_time": pool.body_exit_time} if pool.body_exit_time.shape[0] else {})}

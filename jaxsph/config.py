@@ -275,6 +275,11 @@ class InletModel:
                  (x − p)·n > 0 has left and is parked
     parking:     ((x0, y0), per_row): slot i's parking site is (x0, y0) + dx (i mod per_row,
                  i div per_row), a lattice away from the flow inside the search box
+    body_parking: ((x, y), ...) one site per abrasive body (the DEM disks, then the rigid bodies):
+                 a body whose centre is past an outlet is moved there at rest and held
+                 (``boundaries.park_bodies``); each site must lie inside the box and beyond the
+                 reach of every live particle (the scene checks its geometry). Required when the
+                 scene has an inlet and bodies.
     """
 
     centre: tuple
@@ -285,6 +290,7 @@ class InletModel:
     refill_rows: int = 4
     outlets: tuple = ()
     parking: tuple = ((0.0, 0.0), 1)
+    body_parking: tuple = ()
 
     def __post_init__(self):
         _check_plane("inlet.(centre, direction)", (self.centre, self.direction))
@@ -305,6 +311,14 @@ class InletModel:
             ok = False
         if not ok:
             raise ValueError(f"inlet.parking = {self.parking!r}: must be ((x0, y0), per_row) with per_row >= 1")
+        for k, site in enumerate(self.body_parking):
+            try:
+                x, y = site
+                ok = math.isfinite(float(x)) and math.isfinite(float(y))
+            except (TypeError, ValueError):
+                ok = False
+            if not ok:
+                raise ValueError(f"inlet.body_parking[{k}] = {site!r}: must be (x, y) with finite numbers")
 
 
 @dataclass(frozen=True)
@@ -451,6 +465,13 @@ class SceneConfig:
                 raise ValueError(f"inlet.buffer_rows = {inl.buffer_rows}: (buffer_rows - refill_rows - 1/2) dx = "
                                  f"{support:.4g} m must be >= 2h = {SUPPORT * self.h:.4g} m (a full kernel support "
                                  "upstream of the inlet plane at every step)")
+            if len(inl.body_parking) != self.n_abrasive_bodies:
+                raise ValueError(f"inlet.body_parking: {len(inl.body_parking)} sites for {self.n_abrasive_bodies} abrasive bodies "
+                                 "(DEM disks + rigid bodies): a body that leaves through an outlet is parked at its "
+                                 "site, so each needs one")
+            for k, site in enumerate(inl.body_parking):
+                if not all(0.0 <= float(v) < b for v, b in zip(site, self.box)):
+                    raise ValueError(f"inlet.body_parking[{k}] = {site!r}: must lie inside the box {self.box!r}")
         if self.physics.dem is not None:
             if self.n_points < 1:
                 raise ValueError(f"n_points = {self.n_points}: a scene with physics.dem needs >= 1 DEM particle")
@@ -488,6 +509,11 @@ class SceneConfig:
     def n_solid_all(self) -> int:
         """Solid SPH particles, free and supported."""
         return self.n_solid + self.n_support
+
+    @property
+    def n_abrasive_bodies(self) -> int:
+        """DEM disks and rigid bodies, in that order (the bodies an inlet's outlets park)."""
+        return self.n_dem + self.n_bodies
 
     @property
     def n_dem(self) -> int:

@@ -40,6 +40,10 @@ class PoolState(NamedTuple):
     outflow_momentum [2] kg/s  Σ m v they took out     the water: F = ΔP_domain − ΔP_in + ΔP_out per Δt)
     slot_mass  []  kg/m   the mass of a buffer slot (ρ0 dx² of the inflow lattice); a parked slot's
                           State.mass is 0, so it takes part in no pair sum
+    bodies_out     []  int32  abrasive bodies (DEM disks, rigid bodies) that left through an outlet
+                              and were parked (``boundaries.park_bodies``) since t = 0
+    body_exit_time [B] s      the time each body was parked, −1 while it is in the domain
+                              (B = cfg.n_abrasive_bodies: the DEM disks, then the rigid bodies)
     """
 
     role: jnp.ndarray
@@ -50,13 +54,17 @@ class PoolState(NamedTuple):
     inflow_momentum: jnp.ndarray
     outflow_momentum: jnp.ndarray
     slot_mass: jnp.ndarray
+    bodies_out: jnp.ndarray
+    body_exit_time: jnp.ndarray
 
 
-def make_pool_state(role, slot_mass, dtype="float32") -> PoolState:
-    """A pool with roles ``role`` [P] (FREE/BUFFER/PARKED) and nothing counted yet."""
+def make_pool_state(role, slot_mass, dtype="float32", n_bodies: int = 0) -> PoolState:
+    """A pool with roles ``role`` [P] (FREE/BUFFER/PARKED), ``n_bodies`` abrasive bodies in the
+    domain and nothing counted yet."""
     zero = jnp.zeros((), dtype)
     return PoolState(jnp.asarray(role, jnp.int32), jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32), zero, zero,
-                     jnp.zeros((2,), dtype), jnp.zeros((2,), dtype), jnp.asarray(slot_mass, dtype))
+                     jnp.zeros((2,), dtype), jnp.zeros((2,), dtype), jnp.asarray(slot_mass, dtype),
+                     jnp.zeros((), jnp.int32), jnp.full((n_bodies,), -1.0, dtype))
 
 
 
@@ -235,14 +243,24 @@ def to_arrays(state) -> dict:
     return {"/".join(str(getattr(k, "name", k)) for k in path): np.asarray(leaf) for path, leaf in leaves}
 
 
-def from_arrays(template, arrays: dict, resizable=("dem/pair_spring",)):
+# leaves added to the state after checkpoints were first written: a checkpoint without one keeps the
+# template's value (a freshly built scene's: nothing counted yet)
+ADDED_LEAVES = ("pool/bodies_out", "pool/body_exit_time")
+
+
+def from_arrays(template, arrays: dict, resizable=("dem/pair_spring",), added=ADDED_LEAVES):
     """The state of ``template``'s structure and dtypes with the leaves of ``arrays`` (as from
-    :func:`to_arrays`). A missing or extra leaf, another dtype, or another shape (except for the
-    leaves in ``resizable``, whose slot count follows a neighbour list) is a ValueError."""
+    :func:`to_arrays`). A missing or extra leaf (except a missing one of ``added``, which keeps the
+    template's value), another dtype, or another shape (except for the leaves in ``resizable``,
+    whose slot count follows a neighbour list) is a ValueError."""
     import jax
 
     leaves, treedef = jax.tree_util.tree_flatten_with_path(template)
     names = ["/".join(str(getattr(k, "name", k)) for k in path) for path, _ in leaves]
+    arrays = dict(arrays)
+    for name, (_, leaf) in zip(names, leaves):
+        if name in added and name not in arrays:
+            arrays[name] = np.asarray(leaf)
     if set(names) != set(arrays):
         raise ValueError(f"checkpoint leaves {sorted(set(arrays) ^ set(names))} do not match the scene's state")
     out = []

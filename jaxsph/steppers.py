@@ -24,7 +24,8 @@ traced inside the step:
 
 :func:`for_scene` lists only the sub-models the scene declares, in plain Python at trace time
 (no ``lax.cond`` on the config): :class:`SphParticles` (always: the particle arrays exist in
-every scene), :class:`InletPool`, :class:`RigidBodies`, :class:`DemDisks`, :class:`SolidStress`. The order is the
+every scene), :class:`InletPool`, :class:`RigidBodies`, :class:`DemDisks`, :class:`InletBodies`
+(an inlet scene's bodies that leave through an outlet), :class:`SolidStress`. The order is the
 order of both the predictor and the corrector: rigid bodies come after the SPH particles, so their
 particle rows are placed on the moved bodies over the SPH drift and kick, and the solid stress
 after the SPH particles, so its plastic work uses the corrected density. The error rows are
@@ -226,6 +227,41 @@ class InletPool(SubModel):
         return record_error(new, jnp.where(ok, 0, ERR_POOL), f0)
 
 
+class InletBodies(SubModel):
+    """The outlet rule for the abrasive bodies of an inlet scene (``inlet.body_parking``), after
+    the rigid bodies' and DEM disks' correctors: a body whose centre is past an outlet is counted
+    and parked at its site at rest (:func:`jaxsph.boundaries.park_bodies`), and held there: each
+    later step's kick is undone (v = ω = a = 0, the site's position reset exactly), a rigid body's
+    particles placed on it. Not an error: the run goes on without it."""
+
+    name = "inlet_bodies"
+
+    def __init__(self, cfg):
+        super().__init__(cfg)
+        self.n_dem = cfg.n_dem
+        self.rows = cfg.phases.get("rigid", (0, 0))
+
+    def correct(self, params, start, pred, rates, memo, new):
+        centres = [c for c, on in ((new.dem, self.n_dem), (new.rigid, self.cfg.n_bodies)) if on]
+        centre = jnp.concatenate([c.position for c in centres]) if len(centres) > 1 else centres[0].position
+        pool, parked, site = boundaries.park_bodies(self.cfg, new.pool, new.time, centre)
+        new = new._replace(pool=pool)
+        m = self.n_dem
+        if m:
+            new = new._replace(dem=boundaries.hold_disks(new.dem, parked[:m], site[:m]))
+        if self.cfg.n_bodies:
+            r0, r1 = self.rows
+            bodies = boundaries.hold_rigid(new.rigid, parked[m:], site[m:])
+            x_j, v_j = rigid.particle_kinematics(bodies)
+            held = parked[m:][bodies.body][:, None]
+            new = new._replace(
+                rigid=bodies,
+                position=new.position.at[r0:r1].set(jnp.where(held, x_j, new.position[r0:r1])),
+                velocity=new.velocity.at[r0:r1].set(jnp.where(held, v_j, new.velocity[r0:r1])),
+                acceleration=new.acceleration.at[r0:r1].set(jnp.where(held, 0.0, new.acceleration[r0:r1])))
+        return new
+
+
 def for_scene(cfg) -> tuple:
     """The sub-models of ``cfg``'s scene, in stage order (module docstring)."""
     models = [SphParticles(cfg)]
@@ -235,6 +271,8 @@ def for_scene(cfg) -> tuple:
         models.append(RigidBodies(cfg))
     if cfg.physics.dem is not None:
         models.append(DemDisks(cfg))
+    if cfg.physics.inlet is not None and cfg.n_abrasive_bodies:
+        models.append(InletBodies(cfg))
     if cfg.physics.solid is not None:
         models.append(SolidStress(cfg))
     return tuple(models)

@@ -19,7 +19,11 @@ V; above the plane a buffer of ``buffer_rows`` lattice rows moves at V and cross
 row by row; the reserve waits parked on a lattice below the copper's base. Water leaves through
 the outlets: the two side planes 2 h beyond the copper's edges and the inlet plane crossed
 upstream (splash). A slot that leaves is parked (mass 0); the buffer is refilled from the parked
-slots every ``refill_rows`` rows (one forced neighbour rebuild per refill).
+slots every ``refill_rows`` rows (one forced neighbour rebuild per refill). An abrasive whose centre
+crosses an outlet is parked at rest at ``inlet.body_parking``, past the left outlet by its
+interaction range (2 h_c for the disk, R + 2h for the rigid body) plus dx, and counted
+(``state.pool.bodies_out``, ``body_exit_time``); the margin beyond the copper grows if that site
+would not fit (it does at the defaults).
 
 **The abrasive's start** (``release_height=None``): centre on the jet axis (+ ``offset`` across
 it) at y_top + R + d_ini + V × 30 µs, i.e. where a body moving with the jet reaches eq. 23's
@@ -42,7 +46,7 @@ import numpy as np
 from .. import params as P
 from .. import boundaries, rigid
 from ..config import CouplingModel, DemModel, FluidModel, InletModel, Physics, RigidModel, SceneConfig, SolidModel
-from ..kernels import get_kernel
+from ..kernels import SUPPORT, get_kernel
 from ..state import BUFFER, FREE, PARKED, make_dem_state, make_pool_state, make_solid_state, make_state
 from . import _checks as C
 from ._geometry import lattice
@@ -110,6 +114,11 @@ def build(**overrides):
     # copper block [x_c0, x_c0 + W] x [y_c0, y_top] on its base; the parking lot below, apart by a cutoff
     nx, ny = int(round(o["width"] / dx)), int(round(o["height"] / dx))
     margin = 12 * dx + 4 * cut  # beyond the copper's edges: the outlets, then room for ballistic parked slots
+    # an abrasive that leaves is parked past the left outlet, beyond its reach of the live water: 2 h_c
+    # (the coupling's kernel support, which covers eq. 23's R + dx) for the disk, R + 2h for the rigid body
+    body_reach = {"dem": SUPPORT * o["h_c_factor"] * o["diameter"], "rigid": r + SUPPORT * h, "none": 0.0}[kind]
+    if kind != "none":
+        margin = max(margin, SUPPORT * h + body_reach + r + 2 * dx)  # the site dx inside the box's edge
     x_c0 = margin
     box_w = 2 * margin + nx * dx
     release = (r + dx + V * CONTACT_TIME) if o["release_height"] is None else o["release_height"]
@@ -141,7 +150,9 @@ def build(**overrides):
                        buffer_rows=o["buffer_rows"], refill_rows=o["refill_rows"],
                        outlets=(((x_out[0], 0.0), (-1.0, 0.0)), ((x_out[1], 0.0), (1.0, 0.0)),
                                 ((x_axis, y_in), (0.0, 1.0))),
-                       parking=((dx, y_lot), per_row))
+                       parking=((dx, y_lot), per_row),
+                       body_parking=() if kind == "none" else
+                       ((x_out[0] - body_reach - dx, 0.5 * (y_c0 + y_top)),))
 
     # the pool: column (free), buffer, reserve (parked at their sites)
     column = boundaries.buffer_lattice(inlet, dx, rows=col_rows)
@@ -223,7 +234,7 @@ def build(**overrides):
                        np.concatenate([fluid_rho, np.full(n_sol, rho_cu), rigid_rho]),
                        np.concatenate([fluid_mass, np.full(n_sol, rho_cu * dx * dx), rigid_mass]),
                        dtype=dtype, dem=dem_state, solid=make_solid_state(n_sol, dtype), rigid=rigid_state,
-                       pool=make_pool_state(role, slot_mass, dtype))
+                       pool=make_pool_state(role, slot_mass, dtype, n_bodies=0 if kind == "none" else 1))
     return cfg, C.finish(cfg, params, state, o["dt"], o["safety"]), state
 
 
