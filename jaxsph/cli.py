@@ -177,7 +177,7 @@ def figure(cfg, frames: dict, series: dict, title: str = ""):
 def cmd_run(args, out=None) -> int:
     import jax
 
-    from . import driver, plotting, runner
+    from . import diagnostics, driver, plotting, runner
 
     out = out or sys.stdout
     if args.frames_per_chunk < 1:
@@ -223,6 +223,9 @@ def cmd_run(args, out=None) -> int:
 
     steps = (run.n_frames - run.first_frame) * run.steps_per_frame
     print(f"wrote {path} ({path.with_suffix('.xdmf').name} for ParaView) and {png}", file=out)
+    note = diagnostics.describe_bodies_out(cfg, res.state)
+    if note:
+        print(note, file=out)
     if res.timed_steps > 0:
         rate = cfg.n_fluid * res.timed_steps / res.wall_s
         print(f"throughput: {rate:.4g} fluid particle-steps/s ({cfg.n_sph * res.timed_steps / res.wall_s:.4g} "

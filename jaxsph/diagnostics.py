@@ -61,3 +61,17 @@ def describe_error(cfg, state) -> str:
             f"(t = {float(state.time):.6g} s at detection), particle {p} ({ph} #{local}): "
             f"position = {pos.tolist()}, velocity = {vel.tolist()}, density = {rho:.6g}; "
             f"box = {list(cfg.box)}")
+
+
+def describe_bodies_out(cfg, state) -> str:
+    """One line naming the abrasive bodies that left through an outlet and were parked
+    (``state.pool.bodies_out``; not an error, the run goes on without them), or "" (host side)."""
+    pool = state.pool
+    if pool is None or int(pool.bodies_out) == 0:
+        return ""
+    t = np.asarray(pool.body_exit_time)
+    names = [f"DEM disk {k}" if k < cfg.n_dem else f"rigid body {k - cfg.n_dem}" for k in range(len(t))]
+    gone = [f"{names[k]} at t = {t[k]:.6g} s" for k in np.nonzero(t >= 0)[0]]
+    return (f"{cfg.name}: {int(pool.bodies_out)} abrasive body(ies) left through an outlet and were parked at "
+            f"rest out of the physics: {', '.join(gone)}")
+
