@@ -81,7 +81,7 @@ def test_jet_force_is_the_control_volume_balance():
         A.jet_force(frames, 1e-4)
 
 
-def test_first_contact_interpolates_between_frames():
+def test_first_contact_time_interpolates_and_takes_the_approach_speed():
     from jaxsph.scenes import awj_impact as A
 
     cfg, _, _ = scenes.build("awj_impact", abrasive="dem", release_height=0.5e-3, **SMALL)
@@ -90,6 +90,8 @@ def test_first_contact_interpolates_between_frames():
     frames = {"time": np.array([0.0, 1.0, 2.0]), "abrasive_distance": np.array([3.0, 2.0, 0.0]) * reach,
               "abrasive_velocity": np.array([[0.0, -200.0], [0.0, -190.0], [0.0, -150.0]])}
     t, v = A.first_contact(cfg, frames)
-    assert t == pytest.approx(1.5) and v == pytest.approx(170.0)
+    # the time interpolated to the crossing; the speed the approach speed of the frame before it
+    assert t == pytest.approx(1.5) and v == pytest.approx(190.0)
+    assert A.speed_at_distance(frames, reach)[1] == pytest.approx(170.0)
     frames["abrasive_distance"] = frames["abrasive_distance"] + 5 * reach
     assert all(np.isnan(A.first_contact(cfg, frames)))

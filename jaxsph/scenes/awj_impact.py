@@ -318,10 +318,20 @@ def jet_force(frames, t0: float) -> float:
 
 
 def first_contact(cfg, frames):
-    """(time [s], speed [m/s]) of the abrasive when its distance to the copper first drops to
-    :func:`contact_range`, linearly interpolated between the two frames around it; (nan, nan)
-    without contact."""
-    return speed_at_distance(frames, contact_range(cfg))
+    """(time [s], speed [m/s]) of the abrasive's first contact: the time when its distance to the
+    copper first drops to :func:`contact_range`, linearly interpolated between the two frames around
+    it; the speed its approach speed at the last frame before (eq. 23 stops the disk within
+    ~0.1 µs, far less than a frame, so the speed interpolated across the contact would mix the
+    approach with the rebound; the water slows it by a few m/s per frame before). (nan, nan) without
+    contact."""
+    reach = contact_range(cfg)
+    t_c, _ = speed_at_distance(frames, reach)
+    if math.isnan(t_c):
+        return t_c, t_c
+    d = np.asarray(frames["abrasive_distance"])
+    k = int(np.nonzero(d <= reach)[0][0])
+    speed = np.linalg.norm(np.asarray(frames["abrasive_velocity"]), axis=1)
+    return t_c, float(speed[max(k - 1, 0)])
 
 
 def speed_at_distance(frames, distance: float):
