@@ -14,10 +14,16 @@ from jaxsph.scenes import sedimentation
 
 @pytest.fixture(scope="module")
 def metrics():
+    # Table 3's h_c = 2.5 d; the h_c = 4 d run (a second scene and compile, ~57 s) is -m slow below
     before = integrate.trace_count()
-    out = {m["metric"]: m for m in sedimentation.validate("ci", dtype="float64")}
+    out = {m["metric"]: m for m in sedimentation.validate("ci", dtype="float64", wide_kernel=False)}
     out["_traces"] = integrate.trace_count() - before
     return out
+
+
+@pytest.fixture(scope="module")
+def wide_metrics():
+    return {m["metric"]: m for m in sedimentation.validate("ci", dtype="float64")}
 
 
 def test_terminal_slip_velocity_within_3_percent(metrics):
@@ -37,8 +43,10 @@ def test_disk_velocity_in_tank_frame(metrics):
     assert m["fluid_velocity_at_disk"] > 0  # the displaced fluid moves up
 
 
-def test_disk_velocity_converges_with_a_wider_coupling_kernel(metrics):
+@pytest.mark.slow
+def test_disk_velocity_converges_with_a_wider_coupling_kernel(wide_metrics):
     # h_c = 4 d: the disk itself (not only the slip) within 3 % at terminal and 5 % over the fall
+    metrics = wide_metrics
     assert metrics["terminal_disk_velocity_hc_4d"]["rel_error"] <= 0.03, metrics["terminal_disk_velocity_hc_4d"]
     m = metrics["disk_velocity_history_max_error_over_v_t_hc_4d"]
     assert m["value"] <= 0.05, m
@@ -55,10 +63,9 @@ def test_artificial_viscosity_does_not_dominate(metrics):
 
 
 def test_one_compile_per_scene(metrics):
-    # two scenes (h_c = 2.5 d and 4 d): 2 traces, or 1 when an earlier test (test_coupling's
-    # neutral disk: same cfg, same save_fn, same chunk length) already compiled the first — never
-    # one per chunk.
-    assert 1 <= metrics["_traces"] <= 2
+    # one scene (h_c = 2.5 d): 1 trace, or 0 when an earlier test (test_coupling's neutral disk:
+    # same cfg, same save_fn, same chunk length) already compiled it — never one per chunk.
+    assert metrics["_traces"] <= 1
 
 
 def disk_vy(frames):

@@ -362,8 +362,9 @@ def artificial_viscosity_ratio(cfg, params):
     return float(fp.alpha) * cfg.h * float(fp.eos.c0) / 8.0 / nu
 
 
-def validate(size="ci", dtype="float32"):
-    """Metrics for `jaxsph validate sedimentation` (CI: dx = 2 mm, low-Mach; "full": dx = 1 mm)."""
+def validate(size="ci", dtype="float32", wide_kernel=True):
+    """Metrics for `jaxsph validate sedimentation` (CI: dx = 2 mm, low-Mach; "full": dx = 1 mm);
+    ``wide_kernel``: also the run at h_c = 4 d (its two metrics; a second scene and compile)."""
     from ._validate import metric
 
     dx = 2.0e-3 if size == "ci" else 1.0e-3
@@ -380,11 +381,23 @@ def validate(size="ci", dtype="float32"):
     # The same case with a wider coupling kernel, h_c = 4 d: the disk's self-porosity and the
     # drag reaction it feels back through eq. 25 shrink with (d/h_c)², and the disk velocity
     # approaches the single-particle solution (h_c/d = 2.5, 3, 4, 5: −4.6, −3.3, −2.2, −1.6 %).
-    _, params4, m4, common4 = run(hc_factor=4.0)
+    wide = []
+    if wide_kernel:
+        _, _, m4, common4 = run(hc_factor=4.0)
     src = ("single disk in quiescent fluid: gravity, buoyancy and the model's drag law (eq. 28 dilute branch, "
            f"{cfg.physics.coupling.drag_law} C_d) at the run's porosity {m['porosity']:.4f}; RK4")
+    if wide_kernel:
+        src4 = src.replace(f"{m['porosity']:.4f}", f"{m4['porosity']:.4f}")
+        wide = [
+            metric("sedimentation", "terminal_disk_velocity_hc_4d", m4["terminal"], m4["terminal_ref"], 0.03,
+                   **common4, source=src4 + "; h_c = 4 d instead of Table 3's 2.5 d; disk velocity in the tank frame",
+                   porosity=m4["porosity"]),
+            metric("sedimentation", "disk_velocity_history_max_error_over_v_t_hc_4d", m4["history"], 0.0, 0.05,
+                   rel_error=m4["history"], **common4,
+                   source=src4 + "; h_c = 4 d; disk velocity, 0.02 s moving average, fall until gap < h_c"),
+        ]
     nu_ratio = artificial_viscosity_ratio(cfg, params)
-    return [
+    return wide + [
         metric("sedimentation", "terminal_slip_velocity", m["terminal_slip"], m["terminal_ref"], 0.03, **common,
                source=src + "; slip = Shepard fluid velocity at the disk minus disk velocity"),
         metric("sedimentation", "slip_velocity_history_max_error_over_v_t", m["history_slip"], 0.0, 0.05,
@@ -393,12 +406,6 @@ def validate(size="ci", dtype="float32"):
                source=src + "; disk velocity in the tank frame: below the slip by the counter-flow of the "
                             "displaced fluid (model property, see fall_metrics)",
                fluid_velocity_at_disk=m["fluid_velocity_at_disk"]),
-        metric("sedimentation", "terminal_disk_velocity_hc_4d", m4["terminal"], m4["terminal_ref"], 0.03, **common4,
-               source=src.replace(f"{m['porosity']:.4f}", f"{m4['porosity']:.4f}") + "; h_c = 4 d instead of "
-               "Table 3's 2.5 d; disk velocity in the tank frame", porosity=m4["porosity"]),
-        metric("sedimentation", "disk_velocity_history_max_error_over_v_t_hc_4d", m4["history"], 0.0, 0.05,
-               rel_error=m4["history"], **common4, source=src.replace(f"{m['porosity']:.4f}", f"{m4['porosity']:.4f}")
-               + "; h_c = 4 d; disk velocity, 0.02 s moving average, fall until gap < h_c"),
         metric("sedimentation", "arrival_time", m["t_arrival"], m["t_arrival_ref"], 0.06, **common,
                source=src + "; gap < 0.1 R; includes the slow-down near the bed the reference lacks"),
         metric("sedimentation", "min_gap_to_bed_over_R", m["min_gap_over_R"], 0.0, 0.05,
