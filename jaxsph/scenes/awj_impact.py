@@ -211,7 +211,11 @@ def build(**overrides):
         eps = 1.0 - np.asarray(kernel.w(jnp.asarray(r2), h_c, 2)) * math.pi * r ** 2
         eps = np.where(role == PARKED, 1.0, eps)
         fluid_rho, fluid_mass = eps * rho_f, np.where(role == PARKED, 0.0, eps * slot_mass)
-        cfg = SceneConfig(**common, n_fluid=n_pool, h_c=h_c, n_points=1,
+        # the disk's 2 h_c support holds at most ~π (2 h_c/dx)² particles at the lattice's density
+        # (water above, copper below): sized for it from the start, the SPH-to-disk list does not
+        # overflow (and recompile the chunk) when the disk reaches the copper
+        point_capacity = int(math.ceil(1.1 * math.pi * (2.0 * h_c / dx) ** 2)) + 2
+        cfg = SceneConfig(**common, n_fluid=n_pool, h_c=h_c, n_points=1, point_capacity=point_capacity,
                           physics=Physics(**physics, dem=DemModel(walls=(), friction=False, solid_contact=True,
                                                                   solid_friction_cap=True),
                                           coupling=CouplingModel()))
