@@ -146,6 +146,47 @@ def test_surface_profile_is_zero_initially_and_follows_an_imposed_displacement(s
         O.surface_profile(cfg, p0, p[:5])
 
 
+def test_dent_width_of_a_triangular_dent():
+    """A V-shaped dent dy = −D max(0, 1 − |x − c| / a) on a lattice (c and c ± a on lattice points):
+    the profile is linear between neighbouring points where it crosses −0.1 D, so the interpolated
+    width is exact: 2 × 0.9 a; at fraction 0.5, 2 × 0.5 a."""
+    dx = 0.06e-3
+    x = np.arange(41) * dx
+    c, a, depth = x[20], 7 * dx, 12e-6
+    dy = -depth * np.maximum(0.0, 1.0 - np.abs(x - c) / a)
+    assert O.dent_width(x, dy) == pytest.approx(1.8 * a, rel=1e-12)
+    assert O.dent_width(x, dy, fraction=0.5) == pytest.approx(a, rel=1e-12)
+    # a second, shallower dent beyond the first's run is not part of it
+    dy2 = dy - 0.5 * depth * np.maximum(0.0, 1.0 - np.abs(x - x[36]) / (2 * dx))
+    assert O.dent_width(x, dy2) == pytest.approx(1.8 * a, rel=1e-12)
+    # a dent reaching the row's end stops at its last point; no dent: 0
+    assert O.dent_width(x[:24], dy[:24]) == pytest.approx(x[23] - (c - 0.9 * a), rel=1e-12)
+    assert O.dent_width(x, np.zeros_like(x)) == 0.0
+    assert O.dent_width(x, np.abs(dy)) == 0.0  # raised, not pushed in
+    with pytest.raises(ValueError, match=r"fraction = 1.5: must lie in \(0, 1\)"):
+        O.dent_width(x, dy, fraction=1.5)
+    with pytest.raises(ValueError, match=r"dy: shape \(3,\), must be \(41\)"):
+        O.dent_width(x, dy[:3])
+    with pytest.raises(ValueError, match="x: must be sorted"):
+        O.dent_width(x[::-1], dy)
+
+
+def test_crater_width_of_an_imposed_dent(scene):
+    """The built scene's copper pushed in by a V-shaped dent centred on a top-row particle (float64):
+    the width is 1.8 a, whatever the copper's sideways shift."""
+    cfg, state = scene
+    p0 = np.asarray(state.position)
+    top = O.top_row(cfg, state)
+    s0, s1 = cfg.phases["solid"]
+    c, a = p0[top[len(top) // 2], 0], 3 * cfg.dx
+    p = p0.copy()
+    p[s0:s1, 1] -= 5e-6 * np.maximum(0.0, 1.0 - np.abs(p0[s0:s1, 0] - c) / a)
+    p[s0:s1, 0] += 0.2 * cfg.dx
+    assert O.crater_width(cfg, state, p) == pytest.approx(1.8 * a, rel=1e-9)
+    assert O.crater_width(cfg, state, p0) == 0.0
+    assert A.crater_depth(cfg, state, state._replace(position=p)) == pytest.approx(5e-6, rel=1e-9)
+
+
 # ---- figures --------------------------------------------------------------------------------
 
 def _points(ax):

@@ -5,6 +5,8 @@ fields=True))`` returns (numpy or jax arrays, leading axis F frames; "time" [F] 
 each frame, so t = 0 is not among them) and the scene's ``cfg``; nothing is traced or compiled:
 
 * :func:`surface_profile`: the copper's initial top row, where it is now (Fig. 8's profile);
+  :func:`crater_width` (:func:`dent_width` of it): the width of its region pushed in by more than
+  10 % of the crater depth;
 * :func:`pair_counts`, :func:`pair_count_series`: the particle pairs a link-list search stores
   (Fig. 9's Niac1 for Type 1, Niac2 for Type 2);
 * :func:`figure_snapshots` (Fig. 7), :func:`figure_surface` (Fig. 8), :func:`figure_abrasive_speed`,
@@ -73,6 +75,50 @@ def surface_profile(cfg, state0_positions, positions):
     p0 = _positions("state0_positions", state0_positions, cfg)
     p = _positions("positions", positions, cfg)
     return p[top, 0], p[top, 1] - p0[top, 1]
+
+
+def dent_width(x, dy, fraction: float = 0.1) -> float:
+    """Width [m] of a surface dent: over a row of points at ``x`` [T] (sorted) displaced by ``dy`` [T]
+    (negative: pushed in), the deepest point's contiguous run of points with −dy > ``fraction`` × D
+    (D = −min dy, the depth), from the crossing of dy = −fraction × D on its left to that on its
+    right, each linearly interpolated in x between the last point inside and the first outside (the
+    run's end point where it reaches an end of the row). 0 without a dent (D <= 0)."""
+    x = _array("x", x, (None,))
+    dy = _array("dy", dy, (len(x),))
+    if not (isinstance(fraction, (int, float)) and 0.0 < fraction < 1.0):
+        raise ValueError(f"fraction = {fraction!r}: must lie in (0, 1) (of the crater depth)")
+    if len(x) == 0 or not (np.all(np.isfinite(x)) and np.all(np.isfinite(dy))):
+        raise ValueError(f"x, dy: {len(x)} points, must be at least one, all finite")
+    if np.any(np.diff(x) < 0):
+        raise ValueError("x: must be sorted (ascending)")
+    depth = -float(dy.min())
+    if depth <= 0.0:
+        return 0.0
+    level = -fraction * depth
+    inside = dy < level
+    k = int(np.argmin(dy))
+    lo, hi = k, k
+    while lo > 0 and inside[lo - 1]:
+        lo -= 1
+    while hi < len(x) - 1 and inside[hi + 1]:
+        hi += 1
+
+    def cross(i, j):  # i inside, j outside: where dy passes the level between them
+        w = (dy[i] - level) / (dy[i] - dy[j])
+        return x[i] + w * (x[j] - x[i])
+
+    left = cross(lo, lo - 1) if lo > 0 else x[lo]
+    right = cross(hi, hi + 1) if hi < len(x) - 1 else x[hi]
+    return float(right - left)
+
+
+def crater_width(cfg, state0_positions, positions, fraction: float = 0.1) -> float:
+    """The crater's width [m]: :func:`dent_width` of :func:`surface_profile` (the copper's initial top
+    row where it is now: the region displaced downward by more than ``fraction`` × the crater depth,
+    the depth being awj_impact.crater_depth's, measured in the current x of its particles)."""
+    x, dy = surface_profile(cfg, state0_positions, positions)
+    order = np.argsort(x, kind="stable")  # the row may shuffle a little sideways under the impact
+    return dent_width(x[order], dy[order], fraction)
 
 
 # ---- pair counts ----------------------------------------------------------------------------
