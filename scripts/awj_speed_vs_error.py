@@ -1,0 +1,402 @@
+#!/usr/bin/env python3
+"""The water jet (``awj_impact``, sec. 4.3): accuracy against wall time, one axis at a time.
+
+Around a base case (dx = ``--dx``, Δt = the scene's CFL step, h_c = 2 d, the paper's water EOS
+constants, float32) each axis of ``--axis`` is varied alone:
+
+  dx     0.06, 0.045, 0.03 mm (the paper's 0.06 and two refinements; ``--quick``: 0.12, 0.09 mm)
+  dt     the CFL step (0.7 × the tightest stability bound, the scene's default) and the paper's
+         2e-9 s passed as the ``dt`` override (the builder refuses a Δt above the stability
+         bound: that refusal is then the record's outcome)
+  hc     h_c / d = 2, 2.5, 3 (only with a DEM abrasive: without one h_c is not used)
+  eos    the water's Mie–Grüneisen constants: ``"paper"`` (Table 1) and ``"lsdyna"``
+  dtype  float32, float64 (float64 runs in a child process with jax_enable_x64, so the float32
+         runs keep their own timings)
+
+and every run goes to ``--t-end`` (default the paper's 120 µs; ``--quick``: 40 µs, the first
+contact is near 30 µs) for each abrasive of ``--abrasive`` (``dem``: Type 1; ``none``: the jet
+alone, for the force). One JSON object per run on stdout (and the list in ``--json``):
+
+* ``particles`` = cfg.n_sph (every SPH row, parked slots included: what the step computes over),
+  ``particles_live_mean`` / ``_max`` = rows that are not parked (water in the domain and the
+  buffer, copper, its support), over the frames;
+* ``steps``; ``wall_s`` = the run alone (no compilation) for all steps: the run goes in
+  ``LEGS`` equal legs (one ``driver.run`` call and one compiled chunk each, ``leg_s``); the legs
+  after the first that did not recompile are timed (``timed_s`` over ``timed_steps``) and the
+  other legs' steps are counted at their rate; ``compile_s`` = the other legs' time less their
+  steps at that rate: the first leg's neighbour-list allocation, initial rates and compilation,
+  and any leg that reallocated and recompiled after a neighbour-list overflow
+  (``recomputed_chunks``; the lists start at what the initial state needs, as ``driver.run``
+  allocates them, so the run pays what a user's run pays); ``call_s`` = all of it;
+  cases that differ from an earlier one in params only (dt, eos) reuse its compiled programs in
+  this process (their compile_s is then the allocation alone); ``particle_steps_per_s`` =
+  particles × timed_steps / timed_s (as ``jaxsph bench``), ``live_particle_steps_per_s`` with the
+  live mean;
+* with a DEM abrasive: ``contact_time_us``, ``contact_speed_m_per_s`` (``awj_impact.first_contact``:
+  eq. 23's range reached, linear between frames) and their errors against the paper's 30 µs and
+  170 m/s;
+* ``max_plastic_strain`` at the end and its error against the paper's 0.13 (Fig. 8, at 120 µs:
+  at a shorter ``--t-end`` it is the strain so far);
+* ``crater_depth_m`` (``awj_impact.crater_depth``) and ``crater_width_m``
+  (``awj_outputs.crater_width``: the width of the copper top row's region pushed down by more than
+  10 % of the crater depth, in the final positions);
+* without an abrasive: ``jet_force_N_per_m`` (``awj_impact.jet_force``, the control-volume average
+  from 30 µs on; needs t_end > 30 µs) over ρ V² b, b = the built jet width cfg.physics.inlet.width,
+  and its error against 1 (the momentum theorem).
+
+``outcome``: ``"ok"``; ``"refused"`` (the builder's ValueError, e.g. Δt above the stability bound;
+no run); ``"stopped"`` (``driver.SimulationError``, e.g. a copper particle leaving the box: the
+metrics are those of the frames before the leg that stopped, ``message`` says why).
+
+    python scripts/awj_speed_vs_error.py --quick --json docs/awj_speed_vs_error.json \\
+        --figure docs/awj_speed_vs_error.png                     # CI resolutions, minutes
+    python scripts/awj_speed_vs_error.py --axis dx              # the paper's dx grid: hours
+    python scripts/awj_speed_vs_error.py --from-json docs/awj_speed_vs_error.json --figure out.png
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+AXES = ("dx", "dt", "hc", "eos", "dtype")
+PAPER_DX = (0.06e-3, 0.045e-3, 0.03e-3)
+QUICK_DX = (0.12e-3, 0.09e-3)
+PAPER_DT = 2.0e-9  # Table 5
+HC = (2.0, 2.5, 3.0)
+EOS = ("paper", "lsdyna")
+DTYPES = ("float32", "float64")
+PAPER = dict(contact_speed=170.0, contact_time=30.0e-6, max_plastic_strain=0.13)  # sec. 4.3, Fig. 8
+FORCE_T0 = 30.0e-6  # the jet force's average starts here (the film has reached the outlets by ~20 µs)
+FRAME_DT = 0.25e-6  # frame spacing [s]: 50 µm of travel at 200 m/s between frames
+LEGS = 8  # the run's legs (one compiled chunk each; the first compiles)
+QUICK_T_END = 40.0e-6
+T_END = 120.0e-6
+
+
+def _clean(x):
+    """JSON-safe: NaN/inf -> None, numpy scalars -> Python."""
+    if isinstance(x, dict):
+        return {k: _clean(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_clean(v) for v in x]
+    if isinstance(x, (np.floating, float)):
+        x = float(x)
+        return x if math.isfinite(x) else None
+    if isinstance(x, np.integer):
+        return int(x)
+    return x
+
+
+def _rel(a, b):
+    return abs(a - b) / abs(b) if (a is not None and math.isfinite(a) and b != 0) else float("nan")
+
+
+# ---- the grid -------------------------------------------------------------------------------
+
+def base_case(dx: float) -> dict:
+    return dict(dx=dx, dt=None, h_c_factor=2.0, eos_set="paper", dtype="float32")
+
+
+def axis_values(axis: str, dx_values) -> list:
+    """(override name, values) of one axis."""
+    return {"dx": ("dx", list(dx_values)), "dt": ("dt", [None, PAPER_DT]), "hc": ("h_c_factor", list(HC)),
+            "eos": ("eos_set", list(EOS)), "dtype": ("dtype", list(DTYPES))}[axis]
+
+
+def grid(axes, base_dx: float, dx_values, abrasive: str) -> list:
+    """[(case overrides, [axes it belongs to])], the base case once, in the order of ``axes``;
+    float64 cases last (they run in a child process)."""
+    base = base_case(base_dx)
+    cases = {}
+    for axis in axes:
+        if axis == "hc" and abrasive != "dem":
+            continue  # no disk: h_c is not used
+        name, values = axis_values(axis, dx_values)
+        for v in values:
+            case = dict(base, **{name: v})
+            key = tuple(sorted(case.items(), key=lambda kv: kv[0]))
+            cases.setdefault(key, (case, []))[1].append(axis)
+    out = list(cases.values())
+    return sorted(out, key=lambda ca: ca[0]["dtype"] == "float64")
+
+
+def _check(args):
+    """ValueError naming the field, its value and the bound."""
+    for v in [args.dx] + list(args.dx_values or ()):  # the builder checks the rest (a refused case is a record)
+        if not (math.isfinite(v) and v > 0.0):
+            raise ValueError(f"--dx / --dx-values: {v!r}: must be a finite number > 0 [m]")
+    if not (math.isfinite(args.t_end) and args.t_end > 0):
+        raise ValueError(f"--t-end = {args.t_end!r}: must be a finite number > 0 [s]")
+    if "none" in args.abrasive and args.t_end <= FORCE_T0 + 2 * FRAME_DT:
+        raise ValueError(f"--t-end = {args.t_end!r}: must exceed {FORCE_T0 + 2 * FRAME_DT:g} s with --abrasive none "
+                         f"(the jet force averages from {FORCE_T0:g} s on)")
+
+
+# ---- one run --------------------------------------------------------------------------------
+
+def run_case(case: dict, abrasive: str, t_end: float) -> dict:
+    """One record (module docstring)."""
+    import jax
+
+    from jaxsph import driver
+    from jaxsph.scenes import awj_impact as A
+    from jaxsph.scenes import awj_outputs as O
+
+    rec = dict(case=f"awj_impact[{abrasive}]", abrasive=abrasive, dx=case["dx"],
+               dt_setting="cfl" if case["dt"] is None else case["dt"], h_c_factor=case["h_c_factor"],
+               eos_set=case["eos_set"], dtype=case["dtype"], t_end_us=t_end * 1e6,
+               x64=bool(jax.config.jax_enable_x64), devices=jax.device_count(), backend=jax.default_backend())
+    try:
+        cfg, params, state0 = A.build(abrasive=abrasive, **case)
+    except ValueError as e:
+        return dict(rec, outcome="refused", message=str(e))
+    n_frames = LEGS * max(1, int(round(t_end / FRAME_DT / LEGS)))
+    n_frames, spf = A.run_plan(cfg, params, t_end=t_end, n_frames=n_frames)
+    per_leg = n_frames // LEGS
+    b = float(cfg.physics.inlet.width)
+    rec.update(dt=float(params.dt), particles=cfg.n_sph, jet_columns=cfg.physics.inlet.columns, jet_width_m=b,
+               steps=n_frames * spf, frames=n_frames)
+    save = A.make_save(cfg, fields=False)
+    t_call = time.perf_counter()
+    state, nbrs = state0, None  # the first leg allocates the lists and the initial rates (driver.run)
+    legs, chunks, recomputed, message = [], [], 0, ""
+    for leg in range(LEGS):
+        t0 = time.perf_counter()
+        try:
+            res = driver.run(cfg, params, state, nbrs=nbrs, n_frames=per_leg, steps_per_frame=spf,
+                             frames_per_chunk=per_leg, save_fn=save, progress=False)
+        except driver.SimulationError as e:
+            message = str(e)
+            break
+        legs.append((time.perf_counter() - t0, res.recomputed_chunks))
+        recomputed += res.recomputed_chunks
+        chunks.append(res.frames)
+        state, nbrs = res.state, res.nbrs
+    call_s = time.perf_counter() - t_call
+    steps_leg = per_leg * spf
+    timed = [s for k, (s, r) in enumerate(legs) if k > 0 and r == 0]
+    timed_s, timed_steps = float(sum(timed)), steps_leg * len(timed)
+    rate = timed_s / timed_steps if timed_steps else float("nan")  # s per step on compiled code
+    done_steps = steps_leg * len(legs)
+    compile_s = sum(s for k, (s, r) in enumerate(legs) if k == 0 or r > 0) - steps_leg * rate * (
+        len(legs) - len(timed))
+    rec.update(outcome="ok" if not message else "stopped", message=message[:600], steps_done=done_steps,
+               wall_s=rate * done_steps, timed_s=timed_s, timed_steps=timed_steps, compile_s=compile_s,
+               call_s=call_s, recomputed_chunks=recomputed,
+               leg_s=[round(s, 3) for s, _ in legs])
+    if not chunks:
+        return rec
+    f = {k: np.concatenate([c[k] for c in chunks]) for k in chunks[0]}
+    live = cfg.n_sph - np.asarray(f["pool_parked"], np.int64)
+    rec.update(t_reached_us=float(f["time"][-1]) * 1e6, particles_live_mean=float(live.mean()),
+               particles_live_max=int(live.max()),
+               particle_steps_per_s=cfg.n_sph / rate if timed_steps else None,
+               live_particle_steps_per_s=float(live.mean()) / rate if timed_steps else None)
+    eps = float(f["max_plastic_strain"][-1])
+    rec.update(max_plastic_strain=eps, max_plastic_strain_rel_error=_rel(eps, PAPER["max_plastic_strain"]),
+               crater_depth_m=A.crater_depth(cfg, state0, state),
+               crater_width_m=O.crater_width(cfg, state0, state))
+    if abrasive == "dem":
+        t_c, v_c = A.first_contact(cfg, f)
+        rec.update(contact_time_us=t_c * 1e6, contact_time_rel_error=_rel(t_c, PAPER["contact_time"]),
+                   contact_speed_m_per_s=v_c, contact_speed_rel_error=_rel(v_c, PAPER["contact_speed"]))
+    if abrasive == "none":
+        flux = float(params.fluid.eos.rho0) * float(params.inlet.speed) ** 2 * b
+        try:
+            force = A.jet_force(f, FORCE_T0)
+        except ValueError as e:  # stopped before 30 µs + two frames
+            force = float("nan")
+            rec["jet_force_message"] = str(e)
+        rec.update(jet_force_N_per_m=force, momentum_flux_N_per_m=flux, jet_force_over_flux=force / flux,
+                   jet_force_rel_error=_rel(force / flux, 1.0),
+                   jet_force_window_us=[FORCE_T0 * 1e6, float(f["time"][-1]) * 1e6])
+    return rec
+
+
+def _run_child(case: dict, abrasive: str, t_end: float) -> dict:
+    """A float64 case in a child process with jax_enable_x64 (this process stays float32)."""
+    cmd = [sys.executable, os.path.abspath(__file__), "--case", json.dumps(dict(case=case, abrasive=abrasive,
+                                                                                t_end=t_end))]
+    p = subprocess.run(cmd, capture_output=True, text=True, env=os.environ.copy())
+    lines = [line for line in p.stdout.splitlines() if line.startswith("{")]
+    if p.returncode != 0 or not lines:
+        return dict(case=f"awj_impact[{abrasive}]", abrasive=abrasive, **case, outcome="failed",
+                    message=f"child process exited {p.returncode}: {p.stderr.strip()[-600:]}")
+    return json.loads(lines[-1])
+
+
+# ---- the figure -----------------------------------------------------------------------------
+
+PANELS = (("contact_speed_m_per_s", "impact speed [m/s]", PAPER["contact_speed"]),
+          ("max_plastic_strain", "max plastic strain ε_p at t_end", PAPER["max_plastic_strain"]),
+          ("crater_depth_m", "crater depth [µm]", None),
+          ("crater_width_m", "crater width [µm] (> 10 % of the depth)", None),
+          ("jet_force_over_flux", "jet force / ρV²b (abrasive none)", 1.0),
+          ("contact_time_us", "first contact time [µs]", PAPER["contact_time"] * 1e6))
+
+
+def _label(rec, axis):
+    if axis == "dx":
+        return f"dx {rec['dx'] * 1e3:g} mm"
+    if axis == "dt":
+        return "Δt CFL" if rec["dt_setting"] == "cfl" else f"Δt {rec['dt_setting']:g} s"
+    if axis == "hc":
+        return f"h_c {rec['h_c_factor']:g} d"
+    if axis == "eos":
+        return f"EOS {rec['eos_set']}"
+    return rec["dtype"]
+
+
+def figure(records, title=None):
+    """Each metric of PANELS against the run's wall time (run only, log scale): the base case a black
+    star, each axis a marker style joined to it (one colour per abrasive), each point labelled by
+    its setting; the paper's value (ρV²b for the force) dashed."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(13, 7.5), layout="constrained")
+    axes = fig.subplots(2, 3).ravel()
+    markers = dict(zip(AXES, "osD^v"))
+    colours = dict(dem="C0", none="C1")
+    done = [r for r in records if r.get("wall_s")]
+    for ax, (key, ylabel, ref) in zip(axes, PANELS):
+        scale = 1e6 if key.endswith("_m") else 1.0
+        for ab in ("dem", "none"):
+            base = [r for r in done if r.get("base") and r["abrasive"] == ab and r.get(key) is not None]
+            for r in base:
+                ax.plot([r["wall_s"]], [r[key] * scale], "*", color="k", ms=11, mfc=colours[ab], label=f"{ab}: base")
+                ax.annotate("base", (r["wall_s"], r[key] * scale), fontsize=6, xytext=(4, -8),
+                            textcoords="offset points")
+            for axis in AXES:
+                pts = sorted(((r["wall_s"], r[key] * scale, r) for r in done
+                              if axis in r.get("axes", ()) and r["abrasive"] == ab and r.get(key) is not None),
+                             key=lambda p: p[0])
+                if len(pts) < 2:
+                    continue
+                ax.plot([p[0] for p in pts], [p[1] for p in pts], marker=markers[axis], color=colours[ab], ls=":",
+                        lw=0.8, ms=6, mfc="none", label=f"{ab}: {axis}")
+                for xi, yi, r in pts:
+                    if not r.get("base"):
+                        ax.annotate(_label(r, axis), (xi, yi), fontsize=6, xytext=(3, 3), textcoords="offset points")
+        if ref is not None:
+            ax.axhline(ref, color="k", ls="--", lw=0.8, label="paper / ρV²b")
+        ax.set_xscale("log")
+        ax.set_xlabel("wall time of the run [s] (no compile)")
+        ax.set_ylabel(ylabel)
+    handles, labels = [], []
+    for ax in axes:
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            if lab not in labels:
+                handles.append(h)
+                labels.append(lab)
+    fig.legend(handles, labels, loc="outside right upper", fontsize=8)
+    if title:
+        fig.suptitle(title)
+    return fig
+
+
+def _title(records):
+    base = next((r for r in records if r.get("base")), records[0])
+    return (f"awj_impact: one axis at a time around dx = {base['dx'] * 1e3:g} mm (float32, Δt CFL, h_c = 2 d, "
+            f"paper EOS), t_end = {base['t_end_us']:g} µs")
+
+
+def _fmt(v, spec, scale=1.0):
+    return "—" if v is None else format(v * scale, spec)
+
+
+def table(records) -> str:
+    """The records as a markdown table (the README's), one row per run."""
+    rows = ["| abrasive | axes | setting | particles (live mean) | steps | run s | compile s | particle-steps/s "
+            "| contact t [µs] / v [m/s] (v error) | max ε_p (error vs 0.13) | crater depth / width [µm] "
+            "| F / ρV²b | outcome |", "|" + "---|" * 13]
+    for r in records:
+        setting = ", ".join(dict.fromkeys(_label(r, a) for a in r.get("axes", ()))) + (" (base)" if r.get("base") else "")
+        contact = (f"{_fmt(r.get('contact_time_us'), '.2f')} / {_fmt(r.get('contact_speed_m_per_s'), '.1f')} "
+                   f"({_fmt(r.get('contact_speed_rel_error'), '.1%')})" if r["abrasive"] == "dem" else "—")
+        eps = (f"{_fmt(r.get('max_plastic_strain'), '.3f')} ({_fmt(r.get('max_plastic_strain_rel_error'), '.0%')})"
+               if r.get("max_plastic_strain") is not None else "—")
+        crater = (f"{_fmt(r.get('crater_depth_m'), '.1f', 1e6)} / {_fmt(r.get('crater_width_m'), '.0f', 1e6)}"
+                  if r.get("crater_depth_m") is not None else "—")
+        live = f" ({r['particles_live_mean']:,.0f})".replace(",", " ") if r.get("particles_live_mean") else ""
+        outcome = r["outcome"] + (f": {r['message'][:160]}" if r["outcome"] != "ok" else "")
+        rows.append(f"| {r['abrasive']} | {', '.join(r.get('axes', ()))} | {setting} | {r.get('particles', '—')}{live} "
+                    f"| {r.get('steps', '—')} | {_fmt(r.get('wall_s'), '.0f')} | {_fmt(r.get('compile_s'), '.0f')} "
+                    f"| {_fmt(r.get('particle_steps_per_s'), '.3g')} | {contact} | {eps} | {crater} "
+                    f"| {_fmt(r.get('jet_force_over_flux'), '.3f')} | {outcome} |")
+    return "\n".join(rows)
+
+
+# ---- main -----------------------------------------------------------------------------------
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--axis", nargs="+", default=["all"], choices=AXES + ("all",))
+    ap.add_argument("--dx", type=float, default=None,
+                    help="the base case's dx [m] (default 0.06e-3, the paper's; --quick: 0.12e-3)")
+    ap.add_argument("--dx-values", type=float, nargs="+", default=None,
+                    help="the dx axis [m] (default 0.06e-3 0.045e-3 0.03e-3; --quick: 0.12e-3 0.09e-3)")
+    ap.add_argument("--t-end", type=float, default=None, help="end time [s] (default 120e-6; --quick: 40e-6)")
+    ap.add_argument("--abrasive", nargs="+", default=["dem"], choices=("dem", "none"))
+    ap.add_argument("--quick", action="store_true", help="CI resolutions: dx 0.12, 0.09 mm, 40 µs")
+    ap.add_argument("--json", default=None, help="write the records as one JSON list here")
+    ap.add_argument("--figure", default=None, help="write the metrics-against-wall-time figure here (PNG)")
+    ap.add_argument("--from-json", default=None, help="draw --figure (and print --markdown) from this JSON list, "
+                                                      "run nothing")
+    ap.add_argument("--markdown", action="store_true", help="with --from-json: print the records as a markdown table")
+    ap.add_argument("--case", default=None, help=argparse.SUPPRESS)  # a child's float64 case
+    args = ap.parse_args(argv)
+    if args.from_json:
+        if not (args.figure or args.markdown):
+            raise ValueError("--from-json: needs --figure (the file to draw) or --markdown")
+        with open(args.from_json) as fh:
+            records = json.load(fh)
+        if args.figure:
+            figure(records, title=_title(records)).savefig(args.figure, dpi=110)
+        if args.markdown:
+            print(table(records))
+        return 0
+
+    from jaxsph import cli
+
+    cli.use_cpu_cores()  # one XLA host device per core, as the jaxsph command does
+    if args.case:
+        job = json.loads(args.case)
+        if job["case"]["dtype"] == "float64":
+            import jax
+
+            jax.config.update("jax_enable_x64", True)
+        print(json.dumps(_clean(run_case(job["case"], job["abrasive"], job["t_end"])), default=str), flush=True)
+        return 0
+    args.dx = args.dx if args.dx is not None else (QUICK_DX[0] if args.quick else PAPER_DX[0])
+    args.t_end = args.t_end if args.t_end is not None else (QUICK_T_END if args.quick else T_END)
+    _check(args)
+    dx_values = args.dx_values or (QUICK_DX if args.quick else PAPER_DX)
+    axes = AXES if "all" in args.axis else tuple(a for a in AXES if a in args.axis)
+    records, status = [], 0
+    for abrasive in args.abrasive:
+        for case, in_axes in grid(axes, args.dx, dx_values, abrasive):
+            if case["dtype"] == "float64":
+                rec = _run_child(case, abrasive, args.t_end)
+            else:
+                rec = run_case(case, abrasive, args.t_end)
+            rec = _clean(dict(rec, axes=in_axes, base=case == base_case(args.dx)))
+            print(json.dumps(rec, default=str), flush=True)
+            records.append(rec)
+            status |= rec["outcome"] == "failed"
+            if args.json:  # after every run: a long study keeps what it has
+                with open(args.json, "w") as fh:
+                    json.dump(records, fh, indent=1)
+    if args.figure and records:
+        figure(records, title=_title(records)).savefig(args.figure, dpi=110)
+    return int(status)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
