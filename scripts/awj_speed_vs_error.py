@@ -39,7 +39,8 @@ alone, for the force). One JSON object per run on stdout (and the list in ``--js
   at a shorter ``--t-end`` it is the strain so far);
 * ``crater_depth_m`` (``awj_impact.crater_depth``) and ``crater_width_m``
   (``awj_outputs.crater_width``: the width of the copper top row's region pushed down by more than
-  10 % of the crater depth, in the final positions);
+  10 % of the crater depth, in the final positions); ``surface_profile_um``: that row's
+  [x − x_axis, dy] in µm within 0.6 mm of the jet's axis (``awj_outputs.surface_profile``);
 * without an abrasive: ``jet_force_N_per_m`` (``awj_impact.jet_force``, the control-volume average
   from 30 µs on; needs t_end > 30 µs) over ρ V² b, b = the built jet width cfg.physics.inlet.width,
   and its error against 1 (the momentum theorem).
@@ -78,6 +79,7 @@ FRAME_DT = 0.25e-6  # frame spacing [s]: 50 µm of travel at 200 m/s between fra
 LEGS = 8  # the run's legs (one compiled chunk each; the first compiles)
 QUICK_T_END = 40.0e-6
 T_END = 120.0e-6
+PROFILE_HALF_WIDTH = 0.6e-3  # the record keeps the top row's (x − x_axis, dy) within this of the axis [m]
 
 
 def _clean(x):
@@ -203,6 +205,10 @@ def run_case(case: dict, abrasive: str, t_end: float) -> dict:
     rec.update(max_plastic_strain=eps, max_plastic_strain_rel_error=_rel(eps, PAPER["max_plastic_strain"]),
                crater_depth_m=A.crater_depth(cfg, state0, state),
                crater_width_m=O.crater_width(cfg, state0, state))
+    x, dy = O.surface_profile(cfg, state0, state)
+    near = np.abs(x - cfg.extra("x_axis")) < PROFILE_HALF_WIDTH
+    rec["surface_profile_um"] = [[round(float(a) * 1e6, 1), round(float(d) * 1e6, 2)]
+                                 for a, d in zip(x[near] - cfg.extra("x_axis"), dy[near])]
     if abrasive == "dem":
         t_c, v_c = A.first_contact(cfg, f)
         rec.update(contact_time_us=t_c * 1e6, contact_time_rel_error=_rel(t_c, PAPER["contact_time"]),

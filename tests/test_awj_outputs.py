@@ -167,8 +167,12 @@ def test_dent_width_of_a_triangular_dent():
         O.dent_width(x, dy, fraction=1.5)
     with pytest.raises(ValueError, match=r"dy: shape \(3,\), must be \(41\)"):
         O.dent_width(x, dy[:3])
-    with pytest.raises(ValueError, match="x: must be sorted"):
-        O.dent_width(x[::-1], dy)
+    assert O.dent_width(x[::-1], dy[::-1]) == pytest.approx(1.8 * a, rel=1e-12)  # either direction
+    # a fold: the deepest point pushed under its left neighbour (x no longer sorted); the row order
+    # still makes one run, and the crossings (outside the fold) do not move
+    xf = x.copy()
+    xf[20] = x[19] - 0.3 * dx
+    assert O.dent_width(xf, dy) == pytest.approx(1.8 * a, rel=1e-12)
 
 
 def test_crater_width_of_an_imposed_dent(scene):

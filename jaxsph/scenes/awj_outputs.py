@@ -78,19 +78,20 @@ def surface_profile(cfg, state0_positions, positions):
 
 
 def dent_width(x, dy, fraction: float = 0.1) -> float:
-    """Width [m] of a surface dent: over a row of points at ``x`` [T] (sorted) displaced by ``dy`` [T]
-    (negative: pushed in), the deepest point's contiguous run of points with −dy > ``fraction`` × D
-    (D = −min dy, the depth), from the crossing of dy = −fraction × D on its left to that on its
-    right, each linearly interpolated in x between the last point inside and the first outside (the
-    run's end point where it reaches an end of the row). 0 without a dent (D <= 0)."""
+    """Width [m] of a surface dent: along a row of points (in row order, e.g. :func:`top_row`'s) now at
+    ``x`` [T], displaced by ``dy`` [T] (negative: pushed in), the deepest point's contiguous run of
+    points with −dy > ``fraction`` × D (D = −min dy, the depth), from the crossing of
+    dy = −fraction × D at its one end to that at its other, each linearly interpolated in x between
+    the last point inside and the first outside (the run's end point where it reaches an end of the
+    row); the absolute difference of the two. The row order, not x, decides what is contiguous, so
+    a surface that folds (a particle pushed under its neighbour) still gives one run. 0 without a
+    dent (D <= 0)."""
     x = _array("x", x, (None,))
     dy = _array("dy", dy, (len(x),))
     if not (isinstance(fraction, (int, float)) and 0.0 < fraction < 1.0):
         raise ValueError(f"fraction = {fraction!r}: must lie in (0, 1) (of the crater depth)")
     if len(x) == 0 or not (np.all(np.isfinite(x)) and np.all(np.isfinite(dy))):
         raise ValueError(f"x, dy: {len(x)} points, must be at least one, all finite")
-    if np.any(np.diff(x) < 0):
-        raise ValueError("x: must be sorted (ascending)")
     depth = -float(dy.min())
     if depth <= 0.0:
         return 0.0
@@ -109,16 +110,15 @@ def dent_width(x, dy, fraction: float = 0.1) -> float:
 
     left = cross(lo, lo - 1) if lo > 0 else x[lo]
     right = cross(hi, hi + 1) if hi < len(x) - 1 else x[hi]
-    return float(right - left)
+    return float(abs(right - left))
 
 
 def crater_width(cfg, state0_positions, positions, fraction: float = 0.1) -> float:
     """The crater's width [m]: :func:`dent_width` of :func:`surface_profile` (the copper's initial top
-    row where it is now: the region displaced downward by more than ``fraction`` × the crater depth,
-    the depth being awj_impact.crater_depth's, measured in the current x of its particles)."""
+    row, in its initial order, where it is now): the region displaced downward by more than
+    ``fraction`` × the crater depth (awj_impact.crater_depth's), in the current x of its particles."""
     x, dy = surface_profile(cfg, state0_positions, positions)
-    order = np.argsort(x, kind="stable")  # the row may shuffle a little sideways under the impact
-    return dent_width(x[order], dy[order], fraction)
+    return dent_width(x, dy, fraction)
 
 
 # ---- pair counts ----------------------------------------------------------------------------
