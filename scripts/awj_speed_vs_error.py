@@ -29,12 +29,19 @@ alone, for the force). One JSON object per run on stdout (and the list in ``--js
   (``recomputed_chunks``; the lists start at what the initial state needs, as ``driver.run``
   allocates them, so the run pays what a user's run pays); ``call_s`` = all of it;
   cases that differ from an earlier one in params only (dt, eos) reuse its compiled programs in
-  this process (their compile_s is then the allocation alone); ``particle_steps_per_s`` =
+  this process (their compile_s is then the allocation alone); ``wall_s_best`` = all steps at
+  the fastest clean leg's rate (on a shared machine the legs of one run, equal work, can differ
+  several-fold: this is the less loaded estimate; ``--repeat-base`` runs the base case again at
+  the end of each abrasive's grid, to show the spread); ``particle_steps_per_s`` =
   particles × timed_steps / timed_s (as ``jaxsph bench``), ``live_particle_steps_per_s`` with the
   live mean;
 * with a DEM abrasive: ``contact_time_us``, ``contact_speed_m_per_s`` (``awj_impact.first_contact``:
   eq. 23's range reached, linear between frames) and their errors against the paper's 30 µs and
-  170 m/s;
+  170 m/s; ``speed_before_contact_m_per_s``: the speed at the last frame (≤ 0.1 µs) before that
+  range is reached (first_contact's interpolation spans the impact itself when the disk is
+  stopped within the frame in which it arrives), ``speed_one_diameter_before_contact_m_per_s``,
+  ``closest_over_contact_range``, and ``abrasive_series`` (time, distance to the copper, speed per
+  frame);
 * ``max_plastic_strain`` at the end and its error against the paper's 0.13 (Fig. 8, at 120 µs:
   at a shorter ``--t-end`` it is the strain so far);
 * ``crater_depth_m`` (``awj_impact.crater_depth``) and ``crater_width_m``
@@ -75,7 +82,7 @@ EOS = ("paper", "lsdyna")
 DTYPES = ("float32", "float64")
 PAPER = dict(contact_speed=170.0, contact_time=30.0e-6, max_plastic_strain=0.13)  # sec. 4.3, Fig. 8
 FORCE_T0 = 30.0e-6  # the jet force's average starts here (the film has reached the outlets by ~20 µs)
-FRAME_DT = 0.25e-6  # frame spacing [s]: 50 µm of travel at 200 m/s between frames
+FRAME_DT = 0.1e-6  # frame spacing [s]: 20 µm of travel at 200 m/s between frames
 LEGS = 8  # the run's legs (one compiled chunk each; the first compiles)
 QUICK_T_END = 40.0e-6
 T_END = 120.0e-6
@@ -186,13 +193,15 @@ def run_case(case: dict, abrasive: str, t_end: float) -> dict:
     timed = [s for k, (s, r) in enumerate(legs) if k > 0 and r == 0]
     timed_s, timed_steps = float(sum(timed)), steps_leg * len(timed)
     rate = timed_s / timed_steps if timed_steps else float("nan")  # s per step on compiled code
+    best = min(timed) / steps_leg if timed else float("nan")  # the fastest clean leg's s per step
     done_steps = steps_leg * len(legs)
     compile_s = sum(s for k, (s, r) in enumerate(legs) if k == 0 or r > 0) - steps_leg * rate * (
         len(legs) - len(timed))
     rec.update(outcome="ok" if not message else "stopped", message=message[:600], steps_done=done_steps,
                wall_s=rate * done_steps, timed_s=timed_s, timed_steps=timed_steps, compile_s=compile_s,
                call_s=call_s, recomputed_chunks=recomputed,
-               leg_s=[round(s, 3) for s, _ in legs])
+               wall_s_best=best * done_steps, leg_s=[round(s, 3) for s, _ in legs],
+               leg_recomputed=[r for _, r in legs])
     if not chunks:
         return rec
     f = {k: np.concatenate([c[k] for c in chunks]) for k in chunks[0]}
@@ -211,6 +220,18 @@ def run_case(case: dict, abrasive: str, t_end: float) -> dict:
                                  for a, d in zip(x[near] - cfg.extra("x_axis"), dy[near])]
     if abrasive == "dem":
         t_c, v_c = A.first_contact(cfg, f)
+        d = np.asarray(f["abrasive_distance"])
+        speed = np.linalg.norm(np.asarray(f["abrasive_velocity"], float), axis=1)
+        hit = np.nonzero(d <= A.contact_range(cfg))[0]
+        before = speed[hit[0] - 1] if len(hit) and hit[0] > 0 else float("nan")
+        r = cfg.extra("radius")
+        rec.update(speed_before_contact_m_per_s=before,
+                   speed_before_contact_rel_error=_rel(before, PAPER["contact_speed"]),
+                   speed_one_diameter_before_contact_m_per_s=A.speed_at_distance(f, A.contact_range(cfg) + 2 * r)[1],
+                   closest_over_contact_range=float(d.min()) / A.contact_range(cfg),
+                   abrasive_series=dict(time_us=[round(float(t) * 1e6, 3) for t in f["time"]],
+                                        distance_um=[round(float(x) * 1e6, 2) for x in d],
+                                        speed_m_per_s=[round(float(v), 2) for v in speed]))
         rec.update(contact_time_us=t_c * 1e6, contact_time_rel_error=_rel(t_c, PAPER["contact_time"]),
                    contact_speed_m_per_s=v_c, contact_speed_rel_error=_rel(v_c, PAPER["contact_speed"]))
     if abrasive == "none":
@@ -240,7 +261,7 @@ def _run_child(case: dict, abrasive: str, t_end: float) -> dict:
 
 # ---- the figure -----------------------------------------------------------------------------
 
-PANELS = (("contact_speed_m_per_s", "impact speed [m/s]", PAPER["contact_speed"]),
+PANELS = (("speed_before_contact_m_per_s", "impact speed [m/s] (last frame before contact)", PAPER["contact_speed"]),
           ("max_plastic_strain", "max plastic strain ε_p at t_end", PAPER["max_plastic_strain"]),
           ("crater_depth_m", "crater depth [µm]", None),
           ("crater_width_m", "crater width [µm] (> 10 % of the depth)", None),
@@ -257,6 +278,8 @@ def _label(rec, axis):
         return f"h_c {rec['h_c_factor']:g} d"
     if axis == "eos":
         return f"EOS {rec['eos_set']}"
+    if axis == "repeat":
+        return "base again"
     return rec["dtype"]
 
 
@@ -270,7 +293,7 @@ def figure(records, title=None):
     axes = fig.subplots(2, 3).ravel()
     markers = dict(zip(AXES, "osD^v"))
     colours = dict(dem="C0", none="C1")
-    done = [r for r in records if r.get("wall_s")]
+    done = [dict(r, wall_s=r.get("wall_s_best", r.get("wall_s"))) for r in records if r.get("wall_s")]
     for ax, (key, ylabel, ref) in zip(axes, PANELS):
         scale = 1e6 if key.endswith("_m") else 1.0
         for ab in ("dem", "none"):
@@ -279,6 +302,10 @@ def figure(records, title=None):
                 ax.plot([r["wall_s"]], [r[key] * scale], "*", color="k", ms=11, mfc=colours[ab], label=f"{ab}: base")
                 ax.annotate("base", (r["wall_s"], r[key] * scale), fontsize=6, xytext=(4, -8),
                             textcoords="offset points")
+            for r in done:
+                if "repeat" in r.get("axes", ()) and r["abrasive"] == ab and r.get(key) is not None:
+                    ax.plot([r["wall_s"]], [r[key] * scale], "*", color=colours[ab], ms=9, mfc="none",
+                            label=f"{ab}: base again")
             for axis in AXES:
                 pts = sorted(((r["wall_s"], r[key] * scale, r) for r in done
                               if axis in r.get("axes", ()) and r["abrasive"] == ab and r.get(key) is not None),
@@ -293,7 +320,7 @@ def figure(records, title=None):
         if ref is not None:
             ax.axhline(ref, color="k", ls="--", lw=0.8, label="paper / ρV²b")
         ax.set_xscale("log")
-        ax.set_xlabel("wall time of the run [s] (no compile)")
+        ax.set_xlabel("run wall time [s] (no compile; fastest leg's rate)")
         ax.set_ylabel(ylabel)
     handles, labels = [], []
     for ax in axes:
@@ -319,22 +346,26 @@ def _fmt(v, spec, scale=1.0):
 
 def table(records) -> str:
     """The records as a markdown table (the README's), one row per run."""
-    rows = ["| abrasive | axes | setting | particles (live mean) | steps | run s | compile s | particle-steps/s "
-            "| contact t [µs] / v [m/s] (v error) | max ε_p (error vs 0.13) | crater depth / width [µm] "
-            "| F / ρV²b | outcome |", "|" + "---|" * 13]
+    rows = ["| abrasive | axes | setting | particles (live mean) | steps | run s (fastest leg's rate) | compile s "
+            "| particle-steps/s | contact t [µs] / v [m/s]: first_contact, last frame before (its error) | max ε_p (error vs 0.13) | crater depth / width [µm] "
+            "| top row: deepest at x / highest dy [µm] | F / ρV²b | outcome |", "|" + "---|" * 14]
     for r in records:
         setting = ", ".join(dict.fromkeys(_label(r, a) for a in r.get("axes", ()))) + (" (base)" if r.get("base") else "")
-        contact = (f"{_fmt(r.get('contact_time_us'), '.2f')} / {_fmt(r.get('contact_speed_m_per_s'), '.1f')} "
-                   f"({_fmt(r.get('contact_speed_rel_error'), '.1%')})" if r["abrasive"] == "dem" else "—")
+        contact = (f"{_fmt(r.get('contact_time_us'), '.2f')} / {_fmt(r.get('contact_speed_m_per_s'), '.1f')}, "
+                   f"{_fmt(r.get('speed_before_contact_m_per_s'), '.1f')} "
+                   f"({_fmt(r.get('speed_before_contact_rel_error'), '.1%')})" if r["abrasive"] == "dem" else "—")
         eps = (f"{_fmt(r.get('max_plastic_strain'), '.3f')} ({_fmt(r.get('max_plastic_strain_rel_error'), '.0%')})"
                if r.get("max_plastic_strain") is not None else "—")
         crater = (f"{_fmt(r.get('crater_depth_m'), '.1f', 1e6)} / {_fmt(r.get('crater_width_m'), '.0f', 1e6)}"
                   if r.get("crater_depth_m") is not None else "—")
+        prof = r.get("surface_profile_um") or []
+        rows_xy = (f"{int(round(min(prof, key=lambda p: p[1])[0]))} / +{max(p[1] for p in prof):.0f}" if prof else "—")
         live = f" ({r['particles_live_mean']:,.0f})".replace(",", " ") if r.get("particles_live_mean") else ""
         outcome = r["outcome"] + (f": {r['message'][:160]}" if r["outcome"] != "ok" else "")
         rows.append(f"| {r['abrasive']} | {', '.join(r.get('axes', ()))} | {setting} | {r.get('particles', '—')}{live} "
-                    f"| {r.get('steps', '—')} | {_fmt(r.get('wall_s'), '.0f')} | {_fmt(r.get('compile_s'), '.0f')} "
-                    f"| {_fmt(r.get('particle_steps_per_s'), '.3g')} | {contact} | {eps} | {crater} "
+                    f"| {r.get('steps', '—')} | {_fmt(r.get('wall_s'), '.0f')} ({_fmt(r.get('wall_s_best'), '.0f')}) "
+                    f"| {_fmt(r.get('compile_s'), '.0f')} "
+                    f"| {_fmt(r.get('particle_steps_per_s'), '.3g')} | {contact} | {eps} | {crater} | {rows_xy} "
                     f"| {_fmt(r.get('jet_force_over_flux'), '.3f')} | {outcome} |")
     return "\n".join(rows)
 
@@ -351,6 +382,8 @@ def main(argv=None) -> int:
     ap.add_argument("--t-end", type=float, default=None, help="end time [s] (default 120e-6; --quick: 40e-6)")
     ap.add_argument("--abrasive", nargs="+", default=["dem"], choices=("dem", "none"))
     ap.add_argument("--quick", action="store_true", help="CI resolutions: dx 0.12, 0.09 mm, 40 µs")
+    ap.add_argument("--repeat-base", action="store_true",
+                    help="run the base case again after each abrasive's grid (the timing spread; on with --quick)")
     ap.add_argument("--json", default=None, help="write the records as one JSON list here")
     ap.add_argument("--figure", default=None, help="write the metrics-against-wall-time figure here (PNG)")
     ap.add_argument("--from-json", default=None, help="draw --figure (and print --markdown) from this JSON list, "
@@ -387,12 +420,15 @@ def main(argv=None) -> int:
     axes = AXES if "all" in args.axis else tuple(a for a in AXES if a in args.axis)
     records, status = [], 0
     for abrasive in args.abrasive:
-        for case, in_axes in grid(axes, args.dx, dx_values, abrasive):
+        cases = grid(axes, args.dx, dx_values, abrasive)
+        if args.repeat_base or args.quick:
+            cases.append((base_case(args.dx), ["repeat"]))
+        for case, in_axes in cases:
             if case["dtype"] == "float64":
                 rec = _run_child(case, abrasive, args.t_end)
             else:
                 rec = run_case(case, abrasive, args.t_end)
-            rec = _clean(dict(rec, axes=in_axes, base=case == base_case(args.dx)))
+            rec = _clean(dict(rec, axes=in_axes, base=case == base_case(args.dx) and in_axes != ["repeat"]))
             print(json.dumps(rec, default=str), flush=True)
             records.append(rec)
             status |= rec["outcome"] == "failed"
