@@ -30,9 +30,10 @@ alone, for the force). One JSON object per run on stdout (and the list in ``--js
   allocates them, so the run pays what a user's run pays); ``call_s`` = all of it;
   cases that differ from an earlier one in params only (dt, eos) reuse its compiled programs in
   this process (their compile_s is then the allocation alone); ``wall_s_best`` = all steps at
-  the fastest clean leg's rate (on a shared machine the legs of one run, equal work, can differ
-  several-fold: this is the less loaded estimate; ``--repeat-base`` runs the base case again at
-  the end of each abrasive's grid, to show the spread); ``particle_steps_per_s`` =
+  the fastest clean leg's rate (a bound from below: on a shared machine legs of equal steps can
+  differ several-fold, but the work also grows as the film spreads, so the early legs are the
+  fastest); ``--repeat-base`` runs the base case again at the end of each abrasive's grid, to
+  show the spread of the timings; ``particle_steps_per_s`` =
   particles × timed_steps / timed_s (as ``jaxsph bench``), ``live_particle_steps_per_s`` with the
   live mean;
 * with a DEM abrasive: ``contact_time_us``, ``contact_speed_m_per_s`` (``awj_impact.first_contact``:
@@ -293,7 +294,7 @@ def figure(records, title=None):
     axes = fig.subplots(2, 3).ravel()
     markers = dict(zip(AXES, "osD^v"))
     colours = dict(dem="C0", none="C1")
-    done = [dict(r, wall_s=r.get("wall_s_best", r.get("wall_s"))) for r in records if r.get("wall_s")]
+    done = [r for r in records if r.get("wall_s")]
     for ax, (key, ylabel, ref) in zip(axes, PANELS):
         scale = 1e6 if key.endswith("_m") else 1.0
         for ab in ("dem", "none"):
@@ -320,7 +321,7 @@ def figure(records, title=None):
         if ref is not None:
             ax.axhline(ref, color="k", ls="--", lw=0.8, label="paper / ρV²b")
         ax.set_xscale("log")
-        ax.set_xlabel("run wall time [s] (no compile; fastest leg's rate)")
+        ax.set_xlabel("run wall time [s] (no compile)")
         ax.set_ylabel(ylabel)
     handles, labels = [], []
     for ax in axes:
@@ -346,7 +347,7 @@ def _fmt(v, spec, scale=1.0):
 
 def table(records) -> str:
     """The records as a markdown table (the README's), one row per run."""
-    rows = ["| abrasive | axes | setting | particles (live mean) | steps | run s (fastest leg's rate) | compile s "
+    rows = ["| abrasive | axes | setting | particles (live mean) | steps | run s | compile s "
             "| particle-steps/s | contact t [µs] / v [m/s]: first_contact, last frame before (its error) | max ε_p (error vs 0.13) | crater depth / width [µm] "
             "| top row: deepest at x / highest dy [µm] | F / ρV²b | outcome |", "|" + "---|" * 14]
     for r in records:
@@ -363,7 +364,7 @@ def table(records) -> str:
         live = f" ({r['particles_live_mean']:,.0f})".replace(",", " ") if r.get("particles_live_mean") else ""
         outcome = r["outcome"] + (f": {r['message'][:160]}" if r["outcome"] != "ok" else "")
         rows.append(f"| {r['abrasive']} | {', '.join(r.get('axes', ()))} | {setting} | {r.get('particles', '—')}{live} "
-                    f"| {r.get('steps', '—')} | {_fmt(r.get('wall_s'), '.0f')} ({_fmt(r.get('wall_s_best'), '.0f')}) "
+                    f"| {r.get('steps', '—')} | {_fmt(r.get('wall_s'), '.0f')} "
                     f"| {_fmt(r.get('compile_s'), '.0f')} "
                     f"| {_fmt(r.get('particle_steps_per_s'), '.3g')} | {contact} | {eps} | {crater} | {rows_xy} "
                     f"| {_fmt(r.get('jet_force_over_flux'), '.3f')} | {outcome} |")
