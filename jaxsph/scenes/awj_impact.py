@@ -422,7 +422,10 @@ def validate(size="ci", dtype="float32"):
     ]
     summary = {}
     for kind in ("dem", "rigid"):
-        cfg, params, state, res = run_case(kind, size, dtype, t_end=half, frames=120)
+        # frames every 0.1 µs: eq. 23 stops the disk within ~0.3 µs of its arrival, so coarser
+        # frames can miss the first crossing of the contact range (0.5 µs frames at the CI size saw
+        # it only at 38.7 µs, after the rebound)
+        cfg, params, state, res = run_case(kind, size, dtype, t_end=half, frames=600)
         f = res.frames
         t_c, v_c = first_contact(cfg, f)
         case = f"awj_impact[{kind}]"
