@@ -156,31 +156,31 @@ def park_bodies(cfg, pool, time, centre):
     return pool, was | leaving, jnp.asarray(model.body_parking, centre.dtype).reshape(-1, 2)
 
 
+def _held(bodies, parked, site, zeroed, ones=()):
+    """``bodies`` (a DemState or RigidState) with the ``parked`` [B] ones at ``site`` [B, 2] and
+    their fields ``zeroed`` at 0 (``ones`` at 1), each field masked along its leading body axis."""
+    def put(x, value):
+        return jnp.where(parked.reshape(parked.shape + (1,) * (x.ndim - 1)), value, x)
+
+    fields = {"position": put(bodies.position, site)}
+    fields.update({name: put(getattr(bodies, name), 0.0) for name in zeroed})
+    fields.update({name: put(getattr(bodies, name), 1.0) for name in ones})
+    return bodies._replace(**fields)
+
+
 def hold_disks(disks, parked, site):
     """DEM disks ``parked`` [M] moved to ``site`` [M, 2] at rest, their loads and contact histories
     cleared and the coupling's disk fields at their no-fluid values (ε_i = 1, u_f = 0, F = 0): the
     forces of the next evaluation are ignored (the step's kick is undone here)."""
-    p1, p2 = parked[:, None], parked
-    zero2 = jnp.zeros_like(disks.velocity)
-    return disks._replace(
-        position=jnp.where(p1, site, disks.position), velocity=jnp.where(p1, zero2, disks.velocity),
-        omega=jnp.where(p2, 0.0, disks.omega), acceleration=jnp.where(p1, zero2, disks.acceleration),
-        angular_acceleration=jnp.where(p2, 0.0, disks.angular_acceleration),
-        wall_spring=jnp.where(p1, 0.0, disks.wall_spring), pair_spring=jnp.where(p1, 0.0, disks.pair_spring),
-        fluid_force=jnp.where(p1, zero2, disks.fluid_force), porosity=jnp.where(p2, 1.0, disks.porosity),
-        fluid_velocity=jnp.where(p1, zero2, disks.fluid_velocity))
+    return _held(disks, parked, site, ("velocity", "omega", "acceleration", "angular_acceleration", "wall_spring",
+                                       "pair_spring", "fluid_force", "fluid_velocity"), ones=("porosity",))
 
 
 def hold_rigid(bodies, parked, site):
     """Rigid bodies ``parked`` [B] moved to ``site`` [B, 2] at rest (their angle kept), loads
     cleared; the caller places their particles with ``rigid.particle_kinematics``."""
-    p1, p2 = parked[:, None], parked
-    zero2 = jnp.zeros_like(bodies.velocity)
-    return bodies._replace(
-        position=jnp.where(p1, site, bodies.position), velocity=jnp.where(p1, zero2, bodies.velocity),
-        omega=jnp.where(p2, 0.0, bodies.omega), acceleration=jnp.where(p1, zero2, bodies.acceleration),
-        angular_acceleration=jnp.where(p2, 0.0, bodies.angular_acceleration),
-        contact_force=jnp.where(p1, zero2, bodies.contact_force), fluid_force=jnp.where(p1, zero2, bodies.fluid_force))
+    return _held(bodies, parked, site, ("velocity", "omega", "acceleration", "angular_acceleration", "contact_force",
+                                        "fluid_force"))
 
 def pool_counts(pool, fluid_mass) -> dict:
     """Per-frame accounting of a pool (jit-safe; ``fluid_mass`` [P] the fluid rows' State.mass):
