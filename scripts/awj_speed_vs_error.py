@@ -74,6 +74,8 @@ import time
 
 import numpy as np
 
+from _records import json_safe
+
 AXES = ("dx", "dt", "hc", "eos", "dtype")
 PAPER_DX = (0.06e-3, 0.045e-3, 0.03e-3)
 QUICK_DX = (0.12e-3, 0.09e-3)
@@ -88,20 +90,6 @@ LEGS = 8  # the run's legs (one compiled chunk each; the first compiles)
 QUICK_T_END = 40.0e-6
 T_END = 120.0e-6
 PROFILE_HALF_WIDTH = 0.6e-3  # the record keeps the top row's (x − x_axis, dy) within this of the axis [m]
-
-
-def _clean(x):
-    """JSON-safe: NaN/inf -> None, numpy scalars -> Python."""
-    if isinstance(x, dict):
-        return {k: _clean(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_clean(v) for v in x]
-    if isinstance(x, (np.floating, float)):
-        x = float(x)
-        return x if math.isfinite(x) else None
-    if isinstance(x, np.integer):
-        return int(x)
-    return x
 
 
 def _rel(a, b):
@@ -412,7 +400,7 @@ def main(argv=None) -> int:
             import jax
 
             jax.config.update("jax_enable_x64", True)
-        print(json.dumps(_clean(run_case(job["case"], job["abrasive"], job["t_end"])), default=str), flush=True)
+        print(json.dumps(json_safe(run_case(job["case"], job["abrasive"], job["t_end"])), default=str), flush=True)
         return 0
     args.dx = args.dx if args.dx is not None else (QUICK_DX[0] if args.quick else PAPER_DX[0])
     args.t_end = args.t_end if args.t_end is not None else (QUICK_T_END if args.quick else T_END)
@@ -429,7 +417,7 @@ def main(argv=None) -> int:
                 rec = _run_child(case, abrasive, args.t_end)
             else:
                 rec = run_case(case, abrasive, args.t_end)
-            rec = _clean(dict(rec, axes=in_axes, base=case == base_case(args.dx) and in_axes != ["repeat"]))
+            rec = json_safe(dict(rec, axes=in_axes, base=case == base_case(args.dx) and in_axes != ["repeat"]))
             print(json.dumps(rec, default=str), flush=True)
             records.append(rec)
             status |= rec["outcome"] == "failed"

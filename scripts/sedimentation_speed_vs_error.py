@@ -51,6 +51,8 @@ import time
 
 import numpy as np
 
+from _records import json_safe
+
 DX = "2e-3,1.25e-3,1e-3"
 SOUND = ("low_mach", "physical")
 DTYPES = ("float32", "float64")
@@ -62,22 +64,8 @@ NOTE_PHYSICAL = ("physical sound speed over the window t <= t_end only (terminal
                  "reference); *_smoothed after the 0.02 s moving average of fall_metrics")
 
 
-def _clean(x):
-    """JSON-safe: NaN/inf -> None, numpy scalars -> Python."""
-    if isinstance(x, dict):
-        return {k: _clean(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_clean(v) for v in x]
-    if isinstance(x, (np.floating, float)):
-        x = float(x)
-        return x if math.isfinite(x) else None
-    if isinstance(x, np.integer):
-        return int(x)
-    return x
-
-
 def emit(record: dict) -> None:
-    print(json.dumps(_clean(record), default=str), flush=True)
+    print(json.dumps(json_safe(record), default=str), flush=True)
 
 
 def _rel(a, b):
