@@ -50,6 +50,7 @@ from ..kernels import SUPPORT, get_kernel
 from ..state import BUFFER, FREE, PARKED, make_dem_state, make_pool_state, make_solid_state, make_state
 from . import _checks as C
 from ._geometry import lattice
+from .awj_outputs import top_row
 from ._overrides import merge_overrides
 from ._solid import time_plan
 
@@ -325,41 +326,47 @@ def first_contact(cfg, frames):
     """(time [s], speed [m/s]) of the abrasive's first contact: the time when its distance to the
     copper first drops to :func:`contact_range`, linearly interpolated between the two frames around
     it; the speed its approach speed at the last frame before (eq. 23 stops the disk within
-    ~0.1 µs, far less than a frame, so the speed interpolated across the contact would mix the
-    approach with the rebound; the water slows it by a few m/s per frame before). (nan, nan) without
+    ~0.3 µs, about a frame, so the speed interpolated across the contact would mix the approach
+    with the rebound; the water slows it by a few m/s per frame before). (nan, nan) without
     contact."""
-    reach = contact_range(cfg)
-    t_c, _ = speed_at_distance(frames, reach)
-    if math.isnan(t_c):
-        return t_c, t_c
-    d = np.asarray(frames["abrasive_distance"])
-    k = int(np.nonzero(d <= reach)[0][0])
-    speed = np.linalg.norm(np.asarray(frames["abrasive_velocity"]), axis=1)
+    hit = _crossing(frames, contact_range(cfg))
+    if hit is None:
+        return float("nan"), float("nan")
+    k, _, t_c, speed = hit
     return t_c, float(speed[max(k - 1, 0)])
 
 
 def speed_at_distance(frames, distance: float):
     """(time [s], speed [m/s]) when the abrasive's distance to the nearest copper particle first
     drops to ``distance`` [m] (linear between frames); (nan, nan) if it never does."""
+    hit = _crossing(frames, distance)
+    if hit is None:
+        return float("nan"), float("nan")
+    k, w, t_c, speed = hit
+    return t_c, float(speed[0] if k == 0 else speed[k - 1] + w * (speed[k] - speed[k - 1]))
+
+
+def _crossing(frames, distance: float):
+    """``(k, w, time [s], speeds [F])`` of the first frame k whose abrasive distance is <=
+    ``distance`` [m]: w the weight of frame k in the linear interpolation between frames k − 1 and k
+    where the distance crosses ``distance``, the time so interpolated (frame 0's time and w = 0 if
+    k = 0); None if no frame reaches it."""
     d = np.asarray(frames["abrasive_distance"])
-    t = np.asarray(frames["time"])
-    speed = np.linalg.norm(np.asarray(frames["abrasive_velocity"]), axis=1)
     hit = np.nonzero(d <= distance)[0]
     if len(hit) == 0:
-        return float("nan"), float("nan")
+        return None
+    t = np.asarray(frames["time"])
+    speed = np.linalg.norm(np.asarray(frames["abrasive_velocity"]), axis=1)
     k = int(hit[0])
     if k == 0:
-        return float(t[0]), float(speed[0])
+        return 0, 0.0, float(t[0]), speed
     w = (d[k - 1] - distance) / (d[k - 1] - d[k])
-    return float(t[k - 1] + w * (t[k] - t[k - 1])), float(speed[k - 1] + w * (speed[k] - speed[k - 1]))
+    return k, w, float(t[k - 1] + w * (t[k] - t[k - 1])), speed
 
 
 def crater_depth(cfg, state0, state) -> float:
-    """Largest downward displacement of the copper's initial top row [m]."""
-    s0, _ = cfg.solid_range
-    y0 = np.asarray(state0.position)[s0:s0 + cfg.n_solid, 1]
-    top = np.nonzero(np.abs(y0 - cfg.extra("y_top")) < 0.25 * cfg.dx)[0]
-    return float(cfg.extra("y_top") - np.asarray(state.position)[s0 + top, 1].min())
+    """Largest downward displacement of the copper's initial top row (awj_outputs.top_row) [m]."""
+    return float(cfg.extra("y_top") - np.asarray(state.position)[top_row(cfg, state0), 1].min())
 
 
 CI = dict(dx=0.12e-3)  # the CI size of `jaxsph validate awj_impact`: twice the paper's spacing
