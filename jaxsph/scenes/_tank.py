@@ -7,7 +7,7 @@ Two parts, used together by :func:`build_tank` and one by one by scenes that add
   clearance and the neighbour-search box (:class:`Tank`);
 * the water in it: :func:`water_physics` (fluid and wall models), :func:`water_params`,
   :func:`tank_config`, the hydrostatic start :func:`hydrostatic_start` and
-  :func:`finish` (the state checks and the stable Δt).
+  ``_checks.finish`` (the state checks and the stable Δt).
 """
 from __future__ import annotations
 
@@ -21,7 +21,6 @@ from .. import params as P
 from ..config import FluidModel, Physics, SceneConfig, WallModel
 from ..state import make_state
 from . import _checks as C
-from ._checks import finish  # noqa: F401 (the tank scenes call T.finish)
 from ._geometry import hydrostatic_density, lattice, tank_walls
 
 G = 9.81
@@ -108,7 +107,7 @@ def water_physics(*, eos, viscosity, alpha, beta, density_diffusion, negative_pr
 
 
 def water_params(*, eos, rho0, c0, mu, alpha, beta, delta, dtype, g=G, **more) -> P.Params:
-    """Params of the water (Δt = 1 until :func:`finish`); ``more``: further parameter groups."""
+    """Params of the water (Δt = 1 until ``_checks.finish``); ``more``: further parameter groups."""
     eos_p = P.eos_params(eos, rho0=rho0, c0=c0, dtype=dtype)
     return P.Params(fluid=P.fluid_params(eos_p, mu=mu, alpha=alpha, beta=beta, delta=delta, dtype=dtype),
                     gravity=jnp.asarray([0.0, -g], dtype), dt=jnp.asarray(1.0, dtype), **more)
@@ -143,7 +142,7 @@ def build_tank(*, name, water_width, water_height, tank_width, wall_height, head
     rho_f, rho_w = hydrostatic_start(tank, eos, RHO0, c0)
     state = make_state(np.concatenate([tank.fluid_pos, tank.wall_pos]), 0.0, np.concatenate([rho_f, rho_w]),
                        RHO0 * dx ** 2, dtype)
-    return cfg, finish(cfg, prm, state, dt), state
+    return cfg, C.finish(cfg, prm, state, dt), state
 
 
 # Fluid and wall particles closer than this fraction of dx are placed on top of each other: the

@@ -132,7 +132,7 @@ def build(**overrides):
     state = make_state(np.concatenate([fluid_pos, wall_pos]), 0.0, np.concatenate([eps * rho_f, rho_w]),
                        mass, dtype, dem=disk)
     dt = o["dt"] if o["dt"] is not None else (2.5e-7 if physical else None)  # Table 3; None: stable Δt
-    return cfg, T.finish(cfg, prm, state, dt), state
+    return cfg, C.finish(cfg, prm, state, dt), state
 
 
 def run_plan(cfg, params, t_end=None, frame_dt=None):
