@@ -21,6 +21,41 @@ def kinetic_energy(state, rows=slice(None)):
     return 0.5 * jnp.sum(state.mass[rows] * jnp.sum(state.velocity[rows] ** 2, axis=1))
 
 
+def volumetric_energy(cfg, params, density):
+    """Per-mass volumetric elastic energy ∫_{ρ0}^{ρ} P(ρ')/ρ'² dρ' [J/kg] of the solid's EOS (e = 0),
+    shape of ``density``, by 8-point Gauss–Legendre quadrature (exact to round-off for these smooth
+    branches)."""
+    from .eos import get_eos
+
+    eos = get_eos(cfg.physics.solid.eos)
+    ep = params.solid.eos
+    x, w = np.polynomial.legendre.leggauss(8)
+    rho0 = ep.rho0
+    half = 0.5 * (density - rho0)
+    mid = 0.5 * (density + rho0)
+    total = 0.0
+    for xi, wi in zip(x, w):
+        r = mid + half * xi
+        total = total + wi * eos.pressure(r, 0.0, ep) / (r * r)
+    return half * total
+
+
+def target_energy(cfg, params, state) -> dict:
+    """The solid's (free and supported rows') energies [J/m in 2D], jit-safe scalars: ``kinetic``,
+    ``elastic`` (deviatoric τ:τ/(4G) per volume plus the EOS's volumetric energy), ``plastic_work``,
+    ``av_heat``, ``friction_heat`` and ``external_work`` (what its surroundings delivered,
+    ``SolidState.external_work``). Its first law: the change of the first five equals the last."""
+    from .solid import elastic_energy_density
+
+    s0, s1 = cfg.solid_range
+    m, rho, so = state.mass[s0:s1], state.density[s0:s1], state.solid
+    return {"kinetic": kinetic_energy(state, slice(s0, s1)),
+            "elastic": jnp.sum(m / rho * elastic_energy_density(so.stress, params.solid.shear_modulus))
+            + jnp.sum(m * volumetric_energy(cfg, params, rho)),
+            "plastic_work": jnp.sum(m * so.plastic_work), "av_heat": jnp.sum(m * so.heat),
+            "friction_heat": jnp.sum(m * so.friction_heat), "external_work": jnp.sum(m * so.external_work)}
+
+
 def phase_of(cfg, particle: int) -> tuple:
     """(phase name, index within the phase) of a global SPH index."""
     for name, (a, b) in cfg.phases.items():

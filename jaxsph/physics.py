@@ -68,7 +68,7 @@ def empty_rates(cfg, state) -> StageRates:
     if cfg.physics.solid is not None:
         s0, s1 = cfg.solid_range
         zero = jnp.zeros((s1 - s0,), state.density.dtype)
-        solid_rates = SolidRates(jnp.zeros_like(state.solid.stress), zero, zero)
+        solid_rates = SolidRates(jnp.zeros_like(state.solid.stress), zero, zero, zero)
     return StageRates(acc={}, drho={}, solid=solid_rates)
 
 

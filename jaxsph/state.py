@@ -146,6 +146,12 @@ class SolidState(NamedTuple):
                                         (the energy it takes out of the motion; for energy balances)
     friction_heat        [S]     J/kg   work of eq. 23's tangential force against the slip at the
                                         particle's contacts, ∫ Σ f_t v_t dt ≥ 0 (frictional heating)
+    external_work        [S]     J/kg   energy delivered from outside the solid, ∫ work_rate dt: the work
+                                        of the fluid's, the abrasive's (eq. 23) and gravity's forces at the
+                                        particle's velocity plus the heat the interface's AV and eq. 23's
+                                        friction leave in it. The target's first law: Σ m (this) equals the
+                                        change of its kinetic + elastic energy + plastic work + heat +
+                                        friction heat (``awj_impact``'s energy balance)
     """
 
     stress: jnp.ndarray
@@ -155,13 +161,14 @@ class SolidState(NamedTuple):
     plastic_work: jnp.ndarray
     heat: jnp.ndarray
     friction_heat: jnp.ndarray
+    external_work: jnp.ndarray
 
 
 def make_solid_state(n, dtype="float32", stress=None) -> SolidState:
     """Unstressed (unless ``stress`` [n, 4] given), virgin solid of ``n`` particles."""
     z = jnp.zeros((n,), dtype)
     stress = jnp.zeros((n, 4), dtype) if stress is None else jnp.asarray(stress, dtype).reshape(n, 4)
-    return SolidState(stress, jnp.zeros((n, 4), dtype), z, z, z, z, z)
+    return SolidState(stress, jnp.zeros((n, 4), dtype), z, z, z, z, z, z)
 
 
 class State(NamedTuple):
@@ -245,7 +252,7 @@ def to_arrays(state) -> dict:
 
 # leaves added to the state after checkpoints were first written: a checkpoint without one keeps the
 # template's value (a freshly built scene's: nothing counted yet)
-ADDED_LEAVES = ("pool/bodies_out", "pool/body_exit_time")
+ADDED_LEAVES = ("pool/bodies_out", "pool/body_exit_time", "solid/external_work")
 
 
 def from_arrays(template, arrays: dict, resizable=("dem/pair_spring",), added=ADDED_LEAVES):

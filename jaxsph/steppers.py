@@ -173,7 +173,8 @@ class SolidStress(SubModel):
     """The deviatoric stress of the solid rows, a density-like field of the same kick–drift–kick:
     τ½ = τⁿ + ½Δt τ̇ⁿ; the rates are evaluated at the predictor τⁿ + Δt τ̇ⁿ (scaled back onto the
     current yield surface with plasticity); the step ends with the radial return of τ½ + ½Δt τ̇ⁿ⁺¹
-    (eq. 12), the plastic work of its increment and the heat of the step."""
+    (eq. 12), the plastic work of its increment, the heat of the step and the energy delivered to the
+    solid from outside (``external_work``, rates at the predictor's velocity: first order in Δt)."""
 
     name = "solid"
 
@@ -206,7 +207,8 @@ class SolidStress(SubModel):
         else:
             out = so._replace(stress=tau_trial, stress_rate=rs.stress_rate)
         return new._replace(solid=out._replace(heat=so.heat + dt * rs.heat_rate,
-                                               friction_heat=so.friction_heat + dt * rs.friction_heat_rate))
+                                               friction_heat=so.friction_heat + dt * rs.friction_heat_rate,
+                                               external_work=so.external_work + dt * rs.work_rate))
 
 
 class InletPool(SubModel):

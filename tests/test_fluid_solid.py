@@ -198,3 +198,31 @@ def test_still_water_rests_on_an_elastic_slab(slab_at_rest):
     y = np.asarray(s.position)[s0:s0 + n_slab, 1]
     ref = -(1000.0 * G * cfg.extra("depth") + 1200.0 * G * (cfg.extra("y_top") - y))
     assert abs(syy.mean() / ref.mean() - 1.0) < 0.02, (syy.mean(), ref.mean())
+
+
+def test_the_block_s_first_law_through_the_impact():
+    # the first law for the block alone (diagnostics.target_energy): the change of its kinetic and
+    # elastic energy and AV heat equals what the water delivered to it (SolidState.external_work:
+    # the interface forces' work at the block's velocity, the AV heat on its side and the deviatoric
+    # traction's straining), with Π on both sides and across. Measured: within 0.5 % at every frame
+    # (the residual: the continuity's ρ_a Σ V_b form against the momentum's P/ρ² form at ~1 % density
+    # change). Bonet–Lok's corrected velocity gradient (the elastic default, off in awj_impact) is not
+    # work-conjugate to eq. 10's stress term and would leave ~1 %; artificial stress does work no
+    # energy records, so both are off here.
+    from jaxsph import diagnostics
+
+    cfg, params, state = water_on_block(speed=0.5)
+    solid_model = dataclasses.replace(cfg.physics.solid, artificial_stress=False, gradient_correction=False)
+    cfg = dataclasses.replace(cfg, physics=dataclasses.replace(cfg.physics, solid=solid_model))
+    state = state._replace(solid=state.solid._replace(stress=np.zeros_like(state.solid.stress)))
+    state, nbrs = integrate.prepare(cfg, params, state)
+    energy = jax.jit(lambda s: diagnostics.target_energy(cfg, params, s))
+    e0 = energy(state)
+    for _ in range(4):
+        state, nbrs, _ = integrate.rollout(cfg, params, state, nbrs, 1, 50)
+        e = energy(state)
+        gained = sum(float(e[k] - e0[k]) for k in ("kinetic", "elastic", "av_heat", "plastic_work", "friction_heat"))
+        delivered = float(e["external_work"])
+        assert abs(gained / delivered - 1.0) < 0.01
+    # the water did work on the block, and some of it is heat
+    assert delivered > 0.3 * float(e["kinetic"]) and float(e["av_heat"]) > 0.05 * delivered

@@ -15,6 +15,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from jaxsph.state import ADDED_LEAVES
+
 DATA = Path(__file__).parent / "data" / "golden"
 STEPS = 300
 RTOL = 1e-12
@@ -76,6 +78,11 @@ def test_state_after_300_steps_matches_the_golden_state(case):
     golden = dict(np.load(DATA / f"{case}.npz"))
     commit = str(golden.pop("commit"))
     got = final_state(case)
+    # a leaf added to the state after the golden was written (state.ADDED_LEAVES: new bookkeeping,
+    # e.g. solid/external_work) is not in it; every leaf it has must still match
+    for name in ADDED_LEAVES:
+        if name not in golden:
+            got.pop(name, None)
     assert set(got) == set(golden), (case, sorted(set(got) ^ set(golden)))
     for name, want in golden.items():
         assert got[name].shape == want.shape and got[name].dtype == want.dtype, (case, name)

@@ -79,6 +79,16 @@ def test_energy_balance_without_the_artificial_viscosity_heat(impact_cfl):
     assert m["plastic_work_end"] > 0.5 * m["lost_end"], m  # most of it goes into plastic work
 
 
+def test_the_target_s_first_law(impact_cfl):
+    # the copper alone: the change of its kinetic + elastic energy + plastic work + AV and friction
+    # heat equals what eq. 23 delivered to it (the reaction's work at its velocity plus the friction
+    # heat, SolidState.external_work); the copper starts at rest and unstressed. Measured 1.0057 (Type 1)
+    # and 1.0062 (Type 2) at 1.5 µs, float64, the same as the abrasive-side balance with the AV heat
+    cfg, params, state, res = impact_cfl
+    m = ai.impact_metrics(cfg, params, state, res.frames)
+    assert abs(m["target_first_law_end"] - 1.0) < 0.02, m
+
+
 def test_type1_and_type2_agree(impact_run):
     # the two abrasive models of one abrasive (the paper, sec. 4.3: "basically the same" plastic
     # strain): crater depth and maximum plastic strain within 30 % of each other at 1.5 µs

@@ -48,9 +48,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import params as P
-from .. import dem, rigid, solid
+from .. import dem, diagnostics, rigid, solid
 from ..config import DemModel, Physics, RigidModel, SceneConfig, SolidModel
-from ..eos import get_eos
 from ..state import make_dem_state, make_solid_state, make_state
 from ._geometry import lattice
 from . import _checks as C
@@ -146,22 +145,6 @@ def run_plan(cfg, params, t_end=None, n_frames=None):
     return time_plan(DEFAULTS, params, t_end, n_frames)
 
 
-def volumetric_energy(cfg, params, density):
-    """Σ-ready per-mass volumetric elastic energy ∫_{ρ0}^{ρ} P(ρ')/ρ'² dρ' [J/kg] of the solid EOS
-    (e = 0), by 8-point Gauss–Legendre quadrature (exact to round-off for these smooth branches)."""
-    eos = get_eos(cfg.physics.solid.eos)
-    ep = params.solid.eos
-    x, w = np.polynomial.legendre.leggauss(8)
-    rho0 = ep.rho0
-    half = 0.5 * (density - rho0)
-    mid = 0.5 * (density + rho0)
-    total = 0.0
-    for xi, wi in zip(x, w):
-        r = mid + half * xi
-        total = total + wi * eos.pressure(r, 0.0, ep) / (r * r)
-    return half * total
-
-
 _SAVES = {}
 
 
@@ -180,16 +163,11 @@ def make_save(cfg):
 
     def save(params, state):
         m = state.mass[s0:s1]
-        rho = state.density[s0:s1]
         so = state.solid
-        g = params.solid.shear_modulus
-        ke_target = 0.5 * jnp.sum(m * jnp.sum(state.velocity[s0:s1] ** 2, axis=1))
         centre, v_abr, ke_abrasive = abrasive_motion(state)
-        elastic = jnp.sum(m / rho * solid.elastic_energy_density(so.stress, g)) + \
-            jnp.sum(m * volumetric_energy(cfg, params, rho))
-        plastic = jnp.sum(m * so.plastic_work)
-        heat = jnp.sum(m * so.heat)
-        friction = jnp.sum(m * so.friction_heat)
+        e = diagnostics.target_energy(cfg, params, state)
+        ke_target, elastic, plastic, heat, friction = (e[k] for k in ("kinetic", "elastic", "plastic_work",
+                                                                     "av_heat", "friction_heat"))
         if state.rigid is not None:
             r0, r1 = cfg.phases["rigid"]
             springs = dem.penalty_energy(params.dt, params.rigid.penetration, cfg.dx, state.position[r0:r1], 0.0,
@@ -203,6 +181,7 @@ def make_save(cfg):
                 "abrasive_position": centre, "abrasive_velocity": v_abr,
                 "ke_abrasive": ke_abrasive, "ke_target": ke_target, "elastic_energy": elastic,
                 "plastic_work": plastic, "av_heat": heat, "friction_heat": friction, "contact_energy": springs,
+                "external_work": e["external_work"],
                 "min_gap": gap}
 
     return _SAVES.setdefault(cfg, save)
@@ -227,7 +206,12 @@ def impact_metrics(cfg, params, state0, frames):
     r = cfg.extra("radius")
     jc = params.solid.johnson_cook
     eps_max = float(frames["plastic_strain"][-1].max())
+    # the target's own first law: its energies' change against what eq. 23 delivered to it (the
+    # reaction's work at its velocity plus the friction heat; SolidState.external_work)
+    gained_end = float(frames["ke_target"][-1] + frames["elastic_energy"][-1] + frames["plastic_work"][-1]
+                       + frames["friction_heat"][-1] + frames["av_heat"][-1])
     return dict(ke0=ke0, lost_end=float(lost[-1]), stored_end=float(stored[-1]),
+                target_first_law_end=gained_end / float(frames["external_work"][-1]),
                 balance_end=float(stored[-1] / lost[-1]), balance_peak=float(stored[k] / lost[k]),
                 balance_with_heat_end=float(with_heat[-1] / lost[-1]), av_heat_end=float(frames["av_heat"][-1]),
                 friction_heat_end=float(frames["friction_heat"][-1]), plastic_work_end=float(frames["plastic_work"][-1]),

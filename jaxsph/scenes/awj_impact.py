@@ -44,7 +44,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import params as P
-from .. import boundaries, rigid
+from .. import boundaries, diagnostics, rigid
 from ..config import CouplingModel, DemModel, FluidModel, InletModel, Physics, RigidModel, SceneConfig, SolidModel
 from ..kernels import SUPPORT, get_kernel
 from ..state import BUFFER, FREE, PARKED, make_dem_state, make_pool_state, make_solid_state, make_state
@@ -267,7 +267,7 @@ def make_save(cfg, fields: bool = True):
     density, pool role and plastic strain ([N] each, for the HDF5 and the figures); always the
     scalars the metrics read: the pool's accounting (boundaries.pool_counts), the water's momentum in
     the domain, the abrasive's centre and velocity and its distance to the nearest copper particle,
-    and the copper's largest plastic strain and plastic work."""
+    the copper's largest plastic strain and its energies (``target_*``, diagnostics.target_energy)."""
     key = (cfg, fields)
     if key in _SAVES:
         return _SAVES[key]
@@ -285,7 +285,10 @@ def make_save(cfg, fields: bool = True):
         out = dict(pool_counts(state.pool, m_f))
         out["domain_momentum"] = jnp.sum(jnp.where(free[:, None], m_f[:, None] * state.velocity[f0:f1], 0.0), axis=0)
         out["max_plastic_strain"] = jnp.max(so.plastic_strain)
-        out["plastic_work"] = jnp.sum(state.mass[s0:s1] * so.plastic_work)
+        # the target's first law (diagnostics.target_energy): its kinetic, elastic, plastic and heat
+        # energies against what the water and the abrasive delivered to it
+        out.update({f"target_{k}": e for k, e in diagnostics.target_energy(cfg, params, state).items()})
+        out["plastic_work"] = out["target_plastic_work"]
         ab = abrasive_state(state)
         if ab is not None:
             centre, v = ab
@@ -362,6 +365,19 @@ def _crossing(frames, distance: float):
         return 0, 0.0, float(t[0]), speed
     w = (d[k - 1] - distance) / (d[k - 1] - d[k])
     return k, w, float(t[k - 1] + w * (t[k] - t[k - 1])), speed
+
+
+def target_first_law(cfg, params, state0, frames) -> dict:
+    """The target's energy balance at the last frame [J/m]: ``gained`` (the change of its kinetic +
+    elastic energy + plastic work + AV heat + friction heat since ``state0``), ``delivered`` (the
+    work of the water's and the abrasive's forces on it plus the heat they leave in it,
+    SolidState.external_work), their ratio and the parts of ``gained``."""
+    e0 = {k: float(v) for k, v in diagnostics.target_energy(cfg, params, state0).items()}
+    parts = {k: float(frames[f"target_{k}"][-1]) - e0[k]
+             for k in ("kinetic", "elastic", "plastic_work", "av_heat", "friction_heat")}
+    gained = sum(parts.values())
+    delivered = float(frames["target_external_work"][-1]) - e0["external_work"]
+    return dict(gained=gained, delivered=delivered, ratio=gained / delivered if delivered else float("nan"), **parts)
 
 
 def crater_depth(cfg, state0, state) -> float:
@@ -454,6 +470,12 @@ def validate(size="ci", dtype="float32"):
         if res2 is None:
             continue
         summary[kind] = dict(crater=crater_depth(cfg, state, res2.state), eps=float(res2.frames["max_plastic_strain"][-1]))
+        law = target_first_law(cfg, params, state, res2.frames)
+        out.append(metric(case, "target_energy_over_work_done_at_120us", law["ratio"], 1.0, 0.05, **common,
+                          source="the first law for the copper: ΔKE + elastic energy + plastic work + AV and "
+                                 "friction heat = the work of the water's and the abrasive's forces on it "
+                                 "plus the heat they leave in it",
+                          **{f"{k}_J_per_m": v for k, v in law.items() if k != "ratio"}))
         out.append(metric(case, "max_plastic_strain_at_120us", summary[kind]["eps"], 0.13, 0.30, **common,
                           source="the paper, Fig. 8: maximum plastic strain ≈ 0.13",
                           t_end_us=float(res2.frames["time"][-1]) * 1e6,

@@ -43,6 +43,10 @@ def make_gravity(cfg):
         for p in sph_phases:
             rates = rates.add_acc(p, g)
         out = {}
+        if "solid" in sph_phases:  # gravity's work on the free solid rows: part of the target's W (work_rate)
+            a, b = cfg.phases["solid"]
+            sr = rates.solid
+            out["solid"] = sr._replace(work_rate=sr.work_rate.at[:b - a].add(state.velocity[a:b] @ g))
         for name in ("dem", "rigid"):
             loads = getattr(rates, name)
             if loads is not None:

@@ -35,6 +35,10 @@ class SolidRates(NamedTuple):
     stress_rate: jnp.ndarray  # dτ/dt [S, 4] (eq. 11)
     heat_rate: jnp.ndarray  # artificial-viscosity heating ½ Σ_b m_b Π_ab v_ab·∇_a W_ab [S] (W/kg)
     friction_heat_rate: jnp.ndarray  # eq. 23's tangential work against the slip, Σ f_t v_t / m_a [S] (W/kg)
+    # power delivered to the solid from outside it, per unit mass [S] (W/kg): the fluid's (stage
+    # interface), the abrasive's (eq. 23) and gravity's forces at the solid particle's velocity, plus
+    # the heat the interface's AV and eq. 23's friction leave in it (the first law's W + Q of the target)
+    work_rate: jnp.ndarray
 
 
 class RigidRates(NamedTuple):

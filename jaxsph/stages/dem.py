@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from .. import dem
 from .common import SOLID_PHASES, BodyLoads
-from .rigid import add_friction_heat
+from .rigid import add_contact_work
 
 
 def active(cfg) -> bool:
@@ -39,6 +39,6 @@ def make_penalty(cfg):
                                    contact_point=dm.solid_contact_point)
         rates = rates.replace(dem=rates.dem.add(pen.dem_force, pen.dem_torque))
         rates = rates.add_acc_rows(cfg, (0, cfg.n_sph), pen.sph_force / state.mass[:, None], phases=SOLID_PHASES)
-        return add_friction_heat(cfg, rates, pen.sph_friction_power, state.mass)
+        return add_contact_work(cfg, rates, pen, state)
 
     return stage

@@ -20,7 +20,8 @@ row (K = 139 GPa), which pushed every other surface particle up to 6 dx out of t
 at the paper's dx, off it at ~75 µs; with this form the top row stays within 0.07 dx of its
 initial height away from the crater. The artificial stress stays solid–solid. No laminar
 viscosity or δ-diffusion across the interface. The wall rows take no part. AV work on the solid
-side is counted in its heat (half of each pair's).
+side is counted in its heat (half of each pair's). The power these terms deliver to the solid (their
+work at its velocity plus that heat) is its ``work_rate``: the target's energy balance.
 """
 from __future__ import annotations
 
@@ -67,7 +68,12 @@ def make(cfg):
             out = [m_b * (s_xx * gx + s_xy * gy), m_b * (s_xy * gx + s_yy * gy)]
             if fluid_side:  # fluid rows: eq. 6 over the solid neighbours (× ρ_a after the sum)
                 return out + [m_b / rho_b * v_dot_x * geom.grad]
-            return out + [0.5 * m_b * pi * v_dot_x * geom.grad]  # solid rows: AV heat
+            # solid rows: the AV heat, and the rate at which the fluid's motion relative to the solid
+            # strains it, τ_a : (V_b v_ba ⊗ ∇_a W)/ρ_a — the deviatoric traction's part of the energy the
+            # water delivers (with the solid's velocity gradient seeing the fluid, stage solid)
+            tau_power = -(dv[0] * (tau_a[:, 0:1] * gx + tau_a[:, 2:3] * gy)
+                          + dv[1] * (tau_a[:, 2:3] * gx + tau_a[:, 1:2] * gy)) * inv_rr
+            return out + [0.5 * m_b * pi * v_dot_x * geom.grad, m_b * tau_power]
 
         return terms
 
@@ -100,10 +106,17 @@ def make(cfg):
                                     group=solid_group)
         fx, fy, drho_f = pairs.run_pass(cfg, kernel, fluid_pass, cols,
                                         {"rho": density[f0:f1], "prho": prho[f0:f1], "tau": tau[f0:f1]}, sph)
-        sx, sy, heat_s = pairs.run_pass(cfg, kernel, solid_pass, cols,
+        sx, sy, heat_s, tau_power = pairs.run_pass(cfg, kernel, solid_pass, cols,
                                         {"rho": density[s0:s1], "prho": prho[s0:s1], "tau": tau[s0:s1]}, sph)
         rates = rates.add_acc("fluid", jnp.stack([fx, fy], axis=1)).add_drho("fluid", drho_f)
         rates = rates.add_acc_rows(cfg, (s0, s1), jnp.stack([sx, sy], axis=1))
-        return rates.replace(solid=rates.solid._replace(heat_rate=rates.solid.heat_rate + heat_s))
+        # the energy the water delivers to the solid (SolidState.external_work), exactly what it loses
+        # through these pairs less the half of their AV heat left on its side: the work of these forces
+        # at the solid's velocity, the AV heat on the solid's side and the deviatoric traction's
+        # straining (per pair, the fluid's KE + EOS energy rate plus both heats cancel this to round-off)
+        v_s = state.velocity[s0:s1]
+        power = sx * v_s[:, 0] + sy * v_s[:, 1] + heat_s + tau_power
+        sr = rates.solid
+        return rates.replace(solid=sr._replace(heat_rate=sr.heat_rate + heat_s, work_rate=sr.work_rate + power))
 
     return stage

@@ -89,15 +89,20 @@ def make(cfg):
             contact_force, t_c = rigid.body_loads(rs, x_j, pen.dem_force, pen.dem_torque, cfg.n_bodies)
             loads = loads.add(contact_force, t_c)
             rates = rates.add_acc_rows(cfg, (0, cfg.n_sph), pen.sph_force / state.mass[:, None], phases=SOLID_PHASES)
-            rates = add_friction_heat(cfg, rates, pen.sph_friction_power, state.mass)
+            rates = add_contact_work(cfg, rates, pen, state)
         return rates.replace(rigid=loads).share(rigid_contact_force=contact_force, rigid_fluid_force=fluid_force)
 
     return stage
 
 
-def add_friction_heat(cfg, rates, friction_power, mass):
-    """Eq. 23's frictional heating [N] (W/m) -> per unit mass on the solid rows."""
+def add_contact_work(cfg, rates, contact, state):
+    """Eq. 23 on the solid rows of ``contact`` (a ``dem.PenaltyContacts``): the frictional heating
+    Σ f_t v_t [N] (W/m) per unit mass, and the power delivered to the solid — the reaction's work at
+    the solid particle's velocity plus that heat (``SolidRates.work_rate``, the target's balance)."""
     s0, s1 = cfg.solid_range
     sr = rates.solid
-    return rates.replace(solid=sr._replace(friction_heat_rate=sr.friction_heat_rate
-                                           + friction_power[s0:s1] / mass[s0:s1]))
+    m = state.mass[s0:s1]
+    heat = contact.sph_friction_power[s0:s1] / m
+    power = jnp.sum(contact.sph_force[s0:s1] * state.velocity[s0:s1], axis=1) / m + heat
+    return rates.replace(solid=sr._replace(friction_heat_rate=sr.friction_heat_rate + heat,
+                                           work_rate=sr.work_rate + power))

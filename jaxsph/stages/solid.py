@@ -26,7 +26,7 @@ import jax.numpy as jnp
 
 from .. import fluid, neighbors, pairs, solid
 from ..kernels import get_kernel
-from .common import SOLID_PHASES, SolidRates, make_solid_pressure
+from .common import SOLID_PHASES, make_solid_pressure
 
 
 def active(cfg) -> bool:
@@ -215,6 +215,6 @@ def make(cfg):
         stress_rate = solid.jaumann_rate(stress, strain_rate, rotation, sp.shear_modulus)  # eq. 11
         rates = rates.add_acc_rows(cfg, (s0, s1), jnp.stack([ax, ay], axis=1))
         rates = rates.add_drho_rows(cfg, (s0, s1), drho)
-        return rates.replace(solid=SolidRates(stress_rate, heat, jnp.zeros_like(heat)))
+        return rates.replace(solid=rates.solid._replace(stress_rate=stress_rate, heat_rate=rates.solid.heat_rate + heat))
 
     return stage
