@@ -95,3 +95,26 @@ def test_first_contact_time_interpolates_and_takes_the_approach_speed():
     assert A.speed_at_distance(frames, reach)[1] == pytest.approx(170.0)
     frames["abrasive_distance"] = frames["abrasive_distance"] + 5 * reach
     assert all(np.isnan(A.first_contact(cfg, frames)))
+
+
+def test_plastic_strain_zones_split_at_the_abrasive():
+    from jaxsph.scenes import awj_impact as A
+
+    cfg, _, state = scenes.build("awj_impact", abrasive="dem", release_height=0.5e-3, **SMALL)
+    s0, s1 = cfg.solid_range
+    pos = np.asarray(state.position)[s0:s1]
+    x_ax, y_top, r = cfg.extra("x_axis"), cfg.extra("y_top"), cfg.extra("radius")
+    below = int(np.argmin(np.hypot(pos[:, 0] - x_ax, pos[:, 1] - y_top)))  # under the impact point
+    edge = int(np.argmin(np.hypot(pos[:, 0] - x_ax - 0.45e-3, pos[:, 1] - y_top)))  # at the jet's edge
+    eps = np.zeros(s1 - s0)
+    eps[below], eps[edge] = 0.1, 0.2
+    state = state._replace(solid=state.solid._replace(plastic_strain=np.asarray(eps, state.density.dtype)))
+    frames = {"abrasive_distance": np.array([3 * r, r]),
+              "abrasive_position": np.array([[x_ax, y_top + 4 * r], [x_ax, y_top + 2 * r]])}
+    z = A.plastic_strain_zones(cfg, frames, state)
+    # the closest approach's frame places the zone: 3 R around (x_ax, y_top + 2R) holds the
+    # particle below the impact point, not the one 0.45 mm away
+    assert z["abrasive_zone_max_plastic_strain"] == pytest.approx(0.1)
+    assert z["outside_abrasive_zone_max_plastic_strain"] == pytest.approx(0.2)
+    assert z["max_at_x_over_dx"] == pytest.approx((pos[edge, 0] - x_ax) / cfg.dx)
+    assert z["max_at_depth_over_dx"] == pytest.approx((y_top - pos[edge, 1]) / cfg.dx, abs=1e-6)

@@ -380,6 +380,23 @@ def target_first_law(cfg, params, state0, frames) -> dict:
     return dict(gained=gained, delivered=delivered, ratio=gained / delivered if delivered else float("nan"), **parts)
 
 
+def plastic_strain_zones(cfg, frames, state, reach: float = 3.0) -> dict:
+    """Where the copper's plastic strain at ``state`` lies: its maximum within ``reach`` × R of the
+    abrasive's centre at its closest approach (the frame of least ``abrasive_distance`` in
+    ``frames``) and outside it (the jet's water hammer and film), and the maximum's place (x from
+    the jet's axis, depth below the initial top row, in dx)."""
+    s0, s1 = cfg.solid_range
+    eps = np.asarray(state.solid.plastic_strain)
+    pos = np.asarray(state.position)[s0:s1]
+    k = int(np.argmin(np.asarray(frames["abrasive_distance"])))
+    near = np.linalg.norm(pos - np.asarray(frames["abrasive_position"])[k], axis=1) < reach * cfg.extra("radius")
+    i = int(np.argmax(eps))
+    return dict(abrasive_zone_max_plastic_strain=float(eps[near].max(initial=0.0)),
+                outside_abrasive_zone_max_plastic_strain=float(eps[~near].max(initial=0.0)),
+                max_at_x_over_dx=float((pos[i, 0] - cfg.extra("x_axis")) / cfg.dx),
+                max_at_depth_over_dx=float((cfg.extra("y_top") - pos[i, 1]) / cfg.dx))
+
+
 def crater_depth(cfg, state0, state) -> float:
     """Largest downward displacement of the copper's initial top row (awj_outputs.top_row) [m]."""
     return float(cfg.extra("y_top") - np.asarray(state.position)[top_row(cfg, state0), 1].min())
@@ -435,6 +452,7 @@ def validate(size="ci", dtype="float32"):
     m0 = float(f["domain_mass"][0] - f["inflow_mass"][0] + f["outflow_mass"][0])
     balance = np.abs(f["inflow_mass"] - f["outflow_mass"] - (f["domain_mass"] - m0))
     rel = float(np.max(balance)) / float(f["inflow_mass"][-1])
+    jet_alone_eps = float(f["max_plastic_strain"][-1])  # the water hammer's and the film's, at 60 µs
     out += [
         metric("awj_impact[none]", "jet_force_over_momentum_flux", force / flux, 1.0, 0.05, **common,
                source="momentum theorem: a jet turned parallel to a plate pushes it with ρ V² b "
@@ -470,6 +488,7 @@ def validate(size="ci", dtype="float32"):
         if res2 is None:
             continue
         summary[kind] = dict(crater=crater_depth(cfg, state, res2.state), eps=float(res2.frames["max_plastic_strain"][-1]))
+        zone = plastic_strain_zones(cfg, res.frames, res2.state)
         law = target_first_law(cfg, params, state, res2.frames)
         out.append(metric(case, "target_energy_over_work_done_at_120us", law["ratio"], 1.0, 0.05, **common,
                           source="the first law for the copper: ΔKE + elastic energy + plastic work + AV and "
@@ -479,7 +498,8 @@ def validate(size="ci", dtype="float32"):
         out.append(metric(case, "max_plastic_strain_at_120us", summary[kind]["eps"], 0.13, 0.30, **common,
                           source="the paper, Fig. 8: maximum plastic strain ≈ 0.13",
                           t_end_us=float(res2.frames["time"][-1]) * 1e6,
-                          crater_depth_m=summary[kind]["crater"]))
+                          crater_depth_m=summary[kind]["crater"], jet_alone_max_plastic_strain_60us=jet_alone_eps,
+                          plastic_work_J_per_m=float(res2.frames["plastic_work"][-1]), **zone))
     if len(summary) == 2:
         a, b2 = summary["dem"], summary["rigid"]
         out.append(metric("awj_impact[rigid vs dem]", "crater_depth_type2_over_type1", b2["crater"] / a["crater"], 1.0,
