@@ -218,7 +218,11 @@ def cmd_run(args, out=None) -> int:
     res, path, cfg = run.result, run.path, run.cfg
 
     png = path.with_suffix(".png")
-    fig = figure(cfg, res.frames, driver.split_frames(cfg, res.frames)[1], title=cfg.name)
+    # a scene may draw its own figure (awj_impact: the paper's Fig. 7 snapshots); else the generic one
+    from . import scenes
+
+    draw = getattr(scenes.SCENES.get(cfg.name), "figure", figure)
+    fig = draw(cfg, res.frames, driver.split_frames(cfg, res.frames)[1], title=cfg.name)
     plotting.savefig(fig, png)
 
     steps = (run.n_frames - run.first_frame) * run.steps_per_frame

@@ -263,3 +263,14 @@ def test_cli_figure_leaves_parked_slots_out_and_draws_the_disk(scene):
         np.testing.assert_allclose(circles[0].center, frames["abrasive_position"][-1], rtol=1e-12)
     else:
         assert not circles
+
+
+def test_the_run_figure_is_fig7_at_the_times_the_frames_cover(scene):
+    # `jaxsph run awj_impact` draws the scene's own figure (awj_impact.figure, found by the CLI as
+    # the scene module's `figure`): one panel per time of 30/60/90/120 µs inside the frames
+    cfg, state = scene
+    frames = synthetic_frames(cfg, state, times_us=(5.0, 30.0, 55.0, 60.0, 65.0))
+    fig = A.figure(cfg, frames, {}, title="t")
+    assert [ax.get_title() for ax in fig.axes if ax.get_title()] == ["t = 30 µs", "t = 60 µs"]
+    early = synthetic_frames(cfg, state, times_us=(5.0, 10.0))
+    assert [ax.get_title() for ax in A.figure(cfg, early, {}).axes if ax.get_title()] == ["t = 10 µs"]

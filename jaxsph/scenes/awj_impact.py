@@ -303,6 +303,17 @@ def make_save(cfg, fields: bool = True):
     return _SAVES.setdefault(key, save)
 
 
+def figure(cfg, frames: dict, series: dict, title: str = ""):
+    """The figure ``jaxsph run awj_impact`` writes: Fig. 7's snapshots (awj_outputs.figure_snapshots)
+    at those of 30/60/90/120 µs that the run's frames cover (the last frame if none)."""
+    from .awj_outputs import DEFAULT_TIMES_US, figure_snapshots
+
+    t = np.asarray(frames["time"], float) * 1e6
+    step = float(np.min(np.diff(t))) if len(t) > 1 else float(t[0])
+    times = [x for x in DEFAULT_TIMES_US if t[0] - step <= x <= t[-1] + 1e-9 * step] or [float(t[-1])]
+    return figure_snapshots(cfg, frames, times, title=title or None)
+
+
 def contact_range(cfg) -> float:
     """Centre-to-copper-particle distance at which eq. 23 starts to act [m]: R + d_ini for the DEM
     disk, R − dx/2 + d_ini for the rigid body (its outer ring is at R − dx/2)."""
