@@ -199,7 +199,7 @@ def build(**overrides):
     extras = (("y_top", y_top), ("radius", r), ("abrasive", kind), ("x_axis", x_axis), ("y_inlet", y_in),
               ("x_outlets", x_out))
     common = dict(name="awj_impact", n_wall=0, n_solid=len(block), n_support=len(base), dx=dx, h=h, box=box,
-                  dtype=dtype, extras=extras)
+                  dtype=dtype, extras=extras, nbr_capacity=_impact_capacity(cut, dx, V, eos_p))
     physics = dict(fluid=fluid_model, walls=None, gravity=False, solid=solid_model, inlet=inlet)
     dem_state = rigid_state = None
     rigid_pos = np.zeros((0, 2))
@@ -241,6 +241,21 @@ def build(**overrides):
                        dtype=dtype, dem=dem_state, solid=make_solid_state(n_sol, dtype), rigid=rigid_state,
                        pool=make_pool_state(role, slot_mass, dtype, n_bodies=0 if kind == "none" else 1))
     return cfg, C.finish(cfg, params, state, o["dt"], o["safety"]), state
+
+
+def _impact_capacity(cutoff, dx, speed, eos_p) -> int:
+    """SPH–SPH row capacity K for the jet's first impact: the water hammer compresses the water by
+    1/(1 − V/U_s), U_s = c0 + s1 V (Mie–Grüneisen's shock speed, eq. 8; ≈ 11 % at 200 m/s), so a
+    row holds that many more neighbours than at the lattice's spacing; with the list's usual
+    headroom on top (neighbors.capacity). Sized so from the start, the list does not overflow and
+    recompile the first chunk of every run (it did: 27 needed against the default K = 24)."""
+    from ..neighbors.capacity import SPH_HEADROOM, _round_up
+
+    r = cutoff / dx
+    k = np.arange(-math.ceil(r), math.ceil(r) + 1)
+    lattice_occupancy = int(np.sum(k[:, None] ** 2 + k[None, :] ** 2 < r * r)) - 1
+    compression = 1.0 / (1.0 - speed / (float(eos_p.c0) + float(eos_p.s1) * speed))
+    return _round_up(math.ceil(SPH_HEADROOM * compression * lattice_occupancy) + 2)
 
 
 def run_plan(cfg, params, t_end=None, n_frames=None):
