@@ -10,6 +10,9 @@ so an emptying wall never pulls fluid onto itself with negative pressure.
 """
 from __future__ import annotations
 
+import dataclasses
+import math
+
 import jax.numpy as jnp
 import numpy as np
 
@@ -48,11 +51,106 @@ def buffer_lattice(model, dx, rows=None):
     return (c[None, None, :] - s[:, None, None] * e + lat[None, :, None] * t).reshape(-1, 2)
 
 
-def parking_sites(model, dx, n):
-    """Parking site [n, 2] of each of the pool's n slots (host, numpy)."""
-    (x0, y0), per_row = model.parking
-    i = np.arange(n)
+def _lot(origin, per_row, dx, i):
+    """Sites [len(i), 2] of lattice indices ``i`` on a lot: ``origin`` + dx (i mod per_row, i div per_row)."""
+    x0, y0 = origin
     return np.stack([x0 + dx * (i % per_row), y0 + dx * (i // per_row)], axis=1).astype(np.float64)
+
+
+def parking_sites(model, dx, n):
+    """Parking site [n, 2] of each of the pool's n slots (host, numpy): slot i on the scene's lot
+    ``model.parking``, or, from slot ``first`` of ``model.growth_lot`` on (the slots a pool growth
+    added, :func:`grow_pool`), on that lot at index i − first."""
+    origin, per_row = model.parking
+    i = np.arange(n)
+    sites = _lot(origin, per_row, dx, i)
+    if model.growth_lot:
+        first, origin, per_row = model.growth_lot
+        sites = np.where((i >= first)[:, None], _lot(origin, per_row, dx, np.maximum(i - first, 0)), sites)
+    return sites
+
+
+# ---- growing a pool that ran dry (docs/design.md §12) ------------------------------------------
+
+POOL_GROWTH = 1.5  # a growth multiplies the pool's size by this (and adds at least one full buffer)
+
+
+def grown_size(cfg) -> int:
+    """The pool size one growth gives: ``POOL_GROWTH`` × n_fluid, and at least a full buffer
+    (buffer_rows × columns) more. A function of the config alone, so a resumed run that replays a
+    growth (``runner.resume``) rebuilds the same config."""
+    inl = cfg.physics.inlet
+    return cfg.n_fluid + max(int(math.ceil((POOL_GROWTH - 1.0) * cfg.n_fluid)), inl.buffer_rows * inl.columns)
+
+
+def growth_geometry(cfg, n_fluid: int) -> tuple:
+    """``(inlet, box)`` of ``cfg`` grown to ``n_fluid`` slots: the new slots park on
+    ``inlet.growth_lot``, and the box's upper corner is raised to hold it.
+
+    The rule: the first growth puts the lot one search cutoff 2h + skin above the box's top edge
+    (so no particle of the scene, which all lie in the old box, is within reach of a new slot),
+    its rows from x = dx on, as many sites per row as fit a dx inside the box's right edge; every
+    later growth continues the same lot upward. The box's lower corner is the origin, so raising
+    its top moves no particle; the lot's last row stays a dx below the new top (parked slots are
+    held inside the box, ``pool_step``). The geometry depends on the first growth's config and on
+    ``n_fluid`` only: growing twice gives the config that growing once to the final size gives."""
+    inl = cfg.physics.inlet
+    dx = cfg.dx
+    if inl.growth_lot:
+        first, (x0, y0), per_row = inl.growth_lot
+    else:
+        first, x0, y0 = cfg.n_fluid, dx, cfg.box[1] + cfg.cutoff
+        per_row = max(1, int(math.floor((cfg.box[0] - 2.0 * dx) / dx + 1e-9)) + 1)
+    rows = -(-(n_fluid - first) // per_row)
+    inlet = dataclasses.replace(inl, growth_lot=(int(first), (float(x0), float(y0)), int(per_row)))
+    top = y0 + rows * dx
+    return inlet, (cfg.box[0], max(cfg.box[1], top)) + tuple(cfg.box[2:])
+
+
+def grow_pool(cfg, params, state, n_fluid: int) -> tuple:
+    """``(cfg, state)`` with the inlet pool grown to ``n_fluid`` slots (host side).
+
+    The new slots are inserted at the end of the fluid block (fluid rows are first in every
+    [N, ...] SPH array, so the other phases' rows shift by the number added and every range
+    derives from the new count), all PARKED: position their parking site (:func:`growth_geometry`),
+    velocity, acceleration and density rate 0, density ρ0 (``params.fluid.eos.rho0``) and mass 0 —
+    exactly what a parked slot holds at the end of every step (``pool_step``), so a run whose
+    pool is grown at a chunk start goes on as one built with the larger pool from t = 0 would.
+    Every other leaf (the solid, DEM, rigid states, the pool's counters) is kept. The config is
+    ``dataclasses.replace(cfg, n_fluid=n_fluid)`` with the growth lot and the raised box. ValueError
+    if the scene has no inlet or ``n_fluid`` is below the pool's size."""
+    from .state import PARKED
+
+    inl = cfg.physics.inlet
+    if inl is None:
+        raise ValueError("grow_pool: the scene declares no inlet (cfg.physics.inlet is None)")
+    if not (isinstance(n_fluid, (int, np.integer)) and not isinstance(n_fluid, bool) and n_fluid >= cfg.n_fluid):
+        raise ValueError(f"n_fluid = {n_fluid!r}: must be an integer >= the pool's size cfg.n_fluid = {cfg.n_fluid}")
+    if state.pool is None or state.pool.role.shape[0] != cfg.n_fluid:
+        raise ValueError(f"state.pool: {None if state.pool is None else state.pool.role.shape[0]} roles for a pool "
+                         f"of cfg.n_fluid = {cfg.n_fluid} slots (is the state of another config?)")
+    n_fluid = int(n_fluid)
+    if n_fluid == cfg.n_fluid:
+        return cfg, state
+    inlet, box = growth_geometry(cfg, n_fluid)
+    new_cfg = dataclasses.replace(cfg, n_fluid=n_fluid, box=box,
+                                  physics=dataclasses.replace(cfg.physics, inlet=inlet))
+    n_add = n_fluid - cfg.n_fluid
+    f1 = cfg.phases["fluid"][1]
+    sites = parking_sites(inlet, cfg.dx, n_fluid)[cfg.n_fluid:]
+
+    def insert(a, rows):
+        return jnp.concatenate([a[:f1], jnp.asarray(rows, a.dtype), a[f1:]])
+
+    d = state.position.shape[1]
+    zeros = np.zeros((n_add, d))
+    state = state._replace(
+        position=insert(state.position, sites), velocity=insert(state.velocity, zeros),
+        density=insert(state.density, np.full(n_add, float(params.fluid.eos.rho0))),
+        mass=insert(state.mass, np.zeros(n_add)), acceleration=insert(state.acceleration, zeros),
+        density_rate=insert(state.density_rate, np.zeros(n_add)),
+        pool=state.pool._replace(role=jnp.concatenate([state.pool.role, jnp.full((n_add,), PARKED, jnp.int32)])))
+    return new_cfg, state
 
 
 def pool_step(cfg, params, pool, position, velocity, density, mass, acceleration, density_rate):
@@ -67,7 +165,8 @@ def pool_step(cfg, params, pool, position, velocity, density, mass, acceleration
     4. Refill: once the buffer has advanced ``refill_rows`` rows, the parked slots (in slot order)
        fill the lattice rows upstream of its last row, continuing its spacing; the other parked
        slots go to their parking sites at rest. Too few parked slots: the rows are filled as far as
-       they go and ``pool_ok`` is False (ERR_POOL).
+       they go and ``pool_ok`` is False (ERR_POOL: ``driver.run`` grows the pool, :func:`grow_pool`,
+       and recomputes the chunk).
 
     Returns (pool, position, velocity, density, mass, acceleration, density_rate, pool_ok)."""
     from .state import BUFFER, FREE, PARKED

@@ -280,6 +280,9 @@ class InletModel:
                  (``boundaries.park_bodies``); each site must lie inside the box and beyond the
                  reach of every live particle (the scene checks its geometry). Required when the
                  scene has an inlet and bodies.
+    growth_lot:  () or (first, (x0, y0), per_row): the lot of the slots a pool growth added
+                 (``boundaries.grow_pool``): slot i >= first parks at (x0, y0) + dx ((i − first) mod
+                 per_row, (i − first) div per_row) instead of on ``parking``. () until a pool grows.
     """
 
     centre: tuple
@@ -291,6 +294,7 @@ class InletModel:
     outlets: tuple = ()
     parking: tuple = ((0.0, 0.0), 1)
     body_parking: tuple = ()
+    growth_lot: tuple = ()
 
     def __post_init__(self):
         _check_plane("inlet.(centre, direction)", (self.centre, self.direction))
@@ -319,6 +323,16 @@ class InletModel:
                 ok = False
             if not ok:
                 raise ValueError(f"inlet.body_parking[{k}] = {site!r}: must be (x, y) with finite numbers")
+        if self.growth_lot != ():
+            try:
+                first, (x0, y0), per_row = self.growth_lot
+                ok = (isinstance(first, int) and first >= 1 and math.isfinite(float(x0)) and math.isfinite(float(y0))
+                      and isinstance(per_row, int) and per_row >= 1)
+            except (TypeError, ValueError):
+                ok = False
+            if not ok:
+                raise ValueError(f"inlet.growth_lot = {self.growth_lot!r}: must be () or (first, (x0, y0), per_row) "
+                                 "with integers first >= 1, per_row >= 1")
 
 
 @dataclass(frozen=True)
@@ -472,6 +486,16 @@ class SceneConfig:
             for k, site in enumerate(inl.body_parking):
                 if not all(0.0 <= float(v) < b for v, b in zip(site, self.box)):
                     raise ValueError(f"inlet.body_parking[{k}] = {site!r}: must lie inside the box {self.box!r}")
+            if inl.growth_lot:
+                # the slots a pool growth added park on this lot: it must hold them inside the box
+                first, (x0, y0), per_row = inl.growth_lot
+                if first > self.n_fluid:
+                    raise ValueError(f"inlet.growth_lot: first slot {first} beyond the pool of n_fluid = {self.n_fluid}")
+                n_lot = self.n_fluid - first
+                far = (x0 + self.dx * (min(n_lot, per_row) - 1), y0 + self.dx * ((n_lot - 1) // per_row))
+                if n_lot and not (x0 >= 0.0 and y0 >= 0.0 and far[0] < self.box[0] and far[1] < self.box[1]):
+                    raise ValueError(f"inlet.growth_lot = {inl.growth_lot!r}: its {n_lot} sites reach {far}, outside "
+                                     f"the box {self.box!r}")
         if self.physics.dem is not None:
             if self.n_points < 1:
                 raise ValueError(f"n_points = {self.n_points}: a scene with physics.dem needs >= 1 DEM particle")
