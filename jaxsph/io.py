@@ -7,7 +7,8 @@ File layout::
     /time                      [F] float64 frame times [s]; its length is the committed frame count
     /particles                 attrs: dim
     /particles/<group>         attrs: start, stop (index range into the full particle arrays)
-    /particles/<group>/<field> [F, n, ...] one chunk per frame
+    /particles/<group>/<field> [F, n, ...] one chunk per frame; resizable along n too (an inlet's
+                               fluid phase grows when its pool runs dry: FrameWriter.grow_phase)
     /diagnostics/<name>        [F] or [F, k] time series
     /checkpoint/<slot>/frames  [1] the frame count at which the slot's state is valid (-1: being written)
     /checkpoint/<slot>/<leaf>  [1, ...] one leaf of the full simulation state (``jaxsph.state.to_arrays``)
@@ -276,7 +277,7 @@ class FrameWriter:
                     g_particles.create_group(group).attrs.update(start=0, stop=arrays["position"].shape[1])
                 g = g_particles[group]
                 for name, a in arrays.items():
-                    _append(g, name, a, chunk_rows=1)
+                    _append(g, name, a, chunk_rows=1, wide=True)
             g = self._file["diagnostics"]
             for name, values in series.items():
                 _append(g, name, values, chunk_rows=_SERIES_CHUNK_ROWS)
@@ -293,6 +294,71 @@ class FrameWriter:
                 self._write_path, self._pending = self.path, False
             _write_xdmf(self._file, self.xdmf_path, self.dim, self.path.name)
             self._enter_swmr()
+
+    def grow_phase(self, phase: str, size: int, tail: dict[str, np.ndarray]) -> None:
+        """Phase ``phase`` holds ``size`` rows from now on (it held fewer; an inlet pool that grew,
+        ``driver.run``): each of its datasets [F, n, ...] is widened along axis 1 to ``size``, its
+        new columns in every committed frame set to ``tail[field]`` [R, ...], the values of the
+        phase's rows size − R ... size − 1 (the same in every frame: the new slots sat parked at
+        their sites); the start/stop of the later phases shift by the rows added. A dataset
+        already ``size`` wide is kept, so a second call completes one that an interrupt cut.
+        Nothing committed is changed: earlier frames only gain columns, and the file stays readable
+        (the XDMF is rewritten). ValueError (file untouched) for a shrinking phase, a missing or
+        short tail, or a dataset created with a fixed width."""
+        if phase not in self.phases:
+            raise ValueError(f"phase {phase!r}: not one of the file's phases {sorted(self.phases)}")
+        start, stop = self.phases[phase]
+        if not (isinstance(size, (int, np.integer)) and size >= stop - start):
+            raise ValueError(f"size = {size!r}: phase {phase!r} holds {stop - start} rows; it can only grow")
+        tail = {name: np.asarray(v) for name, v in tail.items()}
+        g = self._file["particles"].get(phase)
+        datasets = dict(g.items()) if g is not None else {}
+        for name, ds in datasets.items():
+            width = ds.shape[1]
+            if width == size:
+                continue
+            if name not in tail:
+                raise ValueError(f"{ds.name}: no tail rows given for its new columns (tail has {sorted(tail)})")
+            first = size - tail[name].shape[0]
+            if not (first <= width <= size) or tail[name].shape[1:] != ds.shape[2:]:
+                raise ValueError(f"{ds.name}: {width} columns of {ds.shape[2:]}; a tail of {tail[name].shape} "
+                                 f"covers rows {first}..{size - 1}")
+            if ds.maxshape[1] is not None and ds.maxshape[1] < size:
+                raise ValueError(f"{ds.name}: created with a fixed width {ds.maxshape[1]} (an older file); "
+                                 f"it cannot take {size} rows")
+        delta = int(size) - (stop - start)
+        phases = {name: ((a, b + delta) if name == phase else (a + delta, b + delta) if a >= stop else (a, b))
+                  for name, (a, b) in self.phases.items()}
+        with _signals_held():
+            if self._file.swmr_mode:  # attributes are not written in SWMR mode
+                self._reopen_for_new_datasets()
+            g_particles = self._file["particles"]
+            for name, ds in (dict(g_particles[phase].items()) if phase in g_particles else {}).items():
+                width = ds.shape[1]
+                if width == size:
+                    continue
+                ds.resize(size, axis=1)
+                if ds.shape[0]:
+                    rows = tail[name][width - (size - tail[name].shape[0]):]
+                    ds[:, width:size] = np.broadcast_to(rows.astype(ds.dtype), (ds.shape[0],) + rows.shape)
+            self._file.flush()
+            for name, (a, b) in phases.items():
+                if name in g_particles:
+                    g_particles[name].attrs.update(start=a, stop=b)
+            self.phases = phases
+            self._n_total = max((b for _, b in phases.values()), default=0)
+            self._file.flush()
+            if not self._pending:
+                _write_xdmf(self._file, self.xdmf_path, self.dim, self.path.name)
+            if self._file["time"].shape[0] > 0:
+                self._enter_swmr()
+
+    def phase_width(self, phase: str) -> int:
+        """The widest dataset of phase ``phase`` in the file (its start/stop rows if it holds none):
+        more than the phase's rows after a :meth:`grow_phase` whose next chunk never committed."""
+        start, stop = self.phases[phase]
+        g = self._file["particles"].get(phase)
+        return max([stop - start] + ([ds.shape[1] for ds in g.values()] if g is not None else []))
 
     def write_series(self, series: dict[str, np.ndarray]) -> None:
         """Append diagnostics time series (name -> [F] or [F, k]) to /diagnostics and flush.
@@ -392,14 +458,16 @@ class FrameWriter:
                 for g_name, g in self._file["particles"].items() if len(g)}
 
 
-def _append(parent: h5py.Group, name: str, data: np.ndarray, *, chunk_rows: int) -> None:
+def _append(parent: h5py.Group, name: str, data: np.ndarray, *, chunk_rows: int, wide: bool = False) -> None:
     """Append ``data`` [R, ...] along axis 0 of the resizable dataset ``parent[name]``.
 
-    The dataset is created on first use with ``maxshape (None, ...)`` and chunks of
+    The dataset is created on first use with ``maxshape (None, ...)`` (``wide``: ``(None, None,
+    ...)``, a particle field whose phase may grow, :meth:`FrameWriter.grow_phase`) and chunks of
     ``chunk_rows`` rows, so each chunk is written once and never rewritten.
     """
     if name not in parent:
-        parent.create_dataset(name, shape=(0, *data.shape[1:]), maxshape=(None, *data.shape[1:]),
+        maxshape = (None, None, *data.shape[2:]) if wide and data.ndim >= 2 else (None, *data.shape[1:])
+        parent.create_dataset(name, shape=(0, *data.shape[1:]), maxshape=maxshape,
                               chunks=(chunk_rows, *data.shape[1:]), dtype=data.dtype)
     ds = parent[name]
     if ds.shape[1:] != data.shape[1:]:
