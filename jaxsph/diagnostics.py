@@ -29,18 +29,25 @@ def phase_of(cfg, particle: int) -> tuple:
     return "unknown", particle
 
 
-def describe_error(cfg, state) -> str:
-    """Human-readable message for the error bits of ``state`` (host side)."""
+def describe_error(cfg, state, pool_note: str | None = None) -> str:
+    """Human-readable message for the error bits of ``state`` (host side).
+
+    A pool that ran dry (``ERR_POOL`` alone) is normally grown by ``driver.run``, which then
+    recomputes the chunk; its message is for the runs where that is not possible, and
+    ``pool_note`` says why (the driver's growth bound, a save_fn built for one config, an
+    ensemble's shared config)."""
     code = int(state.error)
     names = [name for bit, name in ERROR_NAMES.items() if code & bit]
     p = int(state.error_particle)
     head = f"{cfg.name}: {', '.join(names) or 'error ' + str(code)}"
     if code == ERR_POOL and state.pool is not None:
         inl = cfg.physics.inlet
+        why = pool_note or "not in this run"
         return (f"{head} first at step {int(state.error_step)} (t = {float(state.time):.6g} s at detection): a "
                 f"buffer refill needs up to {inl.buffer_rows * inl.columns} parked slots, the pool of "
                 f"n_fluid = {cfg.n_fluid} had fewer ({int(np.sum(np.asarray(state.pool.role) == 2))} parked now, "
-                f"{int(np.sum(np.asarray(state.pool.role) == 0))} free); rebuild the scene with a larger reserve")
+                f"{int(np.sum(np.asarray(state.pool.role) == 0))} free); driver.run grows such a pool and "
+                f"recomputes the chunk, {why}: rebuild the scene with a larger reserve")
     if p >= cfg.n_sph and state.dem is not None:
         i = p - cfg.n_sph
         d = state.dem

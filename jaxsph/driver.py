@@ -2,6 +2,7 @@
 
 :func:`run` calls :func:`jaxsph.integrate.rollout` once per chunk and, between chunks, on the
 host: checks the neighbour-list overflow flag (and recomputes the chunk with more capacity),
+grows an inlet pool that ran dry (and recomputes the chunk with the larger pool, :func:`grow_pool`),
 decodes the error bits into a :class:`SimulationError`, writes the chunk's frames and checkpoint,
 and advances the progress bar. It never syncs per step. :func:`checkpoint_arrays` and
 :func:`restore` are the checkpoint a run continues from exactly.
@@ -16,10 +17,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import dem, diagnostics, neighbors
+from . import boundaries, dem, diagnostics, neighbors
 from .integrate import align_springs, default_save, prepare, rollout
 from .stability import check_dt, check_state
-from .state import State, from_arrays, to_arrays
+from .state import ERR_POOL, State, from_arrays, to_arrays
 
 _log = logging.getLogger(__name__)
 
@@ -36,9 +37,14 @@ class RunResult(NamedTuple):
     compile_s: float  # wall time of the chunks that compiled (the first, and the first after a reallocation)
     recomputed_chunks: int  # chunks redone after a neighbour-list overflow
     timed_steps: int  # steps inside wall_s (throughput = particles × timed_steps / wall_s)
+    grown_pools: int = 0  # chunks redone after the inlet pool ran dry and was grown
+    cfg: object = None  # the config ``state``, ``nbrs`` and ``frames`` belong to (another n_fluid once a pool grew)
 
 
 MAX_RECOMPUTES = 20  # per run: each one recompiles, so more means the scene is ill-posed
+# per run: each growth multiplies the pool by boundaries.POOL_GROWTH (1.5^8 ≈ 26×) and recompiles, so
+# more means the scene's outlets do not give its slots back
+MAX_POOL_GROWTHS = 8
 
 
 def split_frames(cfg, frames: dict) -> tuple:
@@ -78,6 +84,60 @@ def restore(cfg, template, arrays: dict):
     return align_springs(cfg, state, nbrs), nbrs
 
 
+def grow_pool(cfg, params, state, nbrs, n_fluid: int | None = None) -> tuple:
+    """``(cfg, state, nbrs)`` with the inlet pool of ``state`` (a chunk's start) grown to ``n_fluid``
+    slots (default :func:`jaxsph.boundaries.grown_size`: ×1.5) by :func:`jaxsph.boundaries.grow_pool`,
+    and neighbour lists built for it at the capacities of ``nbrs`` (each raised to what the new
+    state needs; DEM spring slots realigned onto the new DEM–DEM list), as :func:`restore` builds
+    them. No rates are re-evaluated: the stored ones are those the next step needs, and the new
+    slots' are 0 (host side)."""
+    n_fluid = boundaries.grown_size(cfg) if n_fluid is None else n_fluid
+    new_cfg, state = boundaries.grow_pool(cfg, params, state, n_fluid)
+    check_state(new_cfg, state)
+    new_nbrs = neighbors.allocate_at(new_cfg, state, neighbors.capacities(nbrs))
+    if new_cfg.dem_pair_contacts:
+        state = state._replace(dem=state.dem._replace(pair_spring=dem.realign_springs(
+            state.dem.pair_spring, nbrs.dem.idx, new_nbrs.dem.idx)))
+    return new_cfg, align_springs(new_cfg, state, new_nbrs), new_nbrs
+
+
+def parked_rows(cfg, new_cfg, params, state, save_fn) -> dict:
+    """What the frames of a run grown from ``cfg`` to ``new_cfg`` hold for the new slots in every
+    frame before the growth: field -> [n_new − n_old, ...], the rows of ``save_fn(params, state)``'s
+    per-particle fields (:func:`split_frames`) at the new slots of ``state`` (of ``new_cfg``), where
+    they sat parked at their sites at rest (the same in every frame; host side)."""
+    out = {k: np.asarray(v)[None] for k, v in save_fn(params, state).items()}
+    fields, _ = split_frames(new_cfg, out)
+    f1 = cfg.phases["fluid"][1]
+    return {k: v[0, f1:f1 + new_cfg.n_fluid - cfg.n_fluid] for k, v in fields.items()}
+
+
+def _pad_frames(cfg, frames: dict, rows: dict) -> dict:
+    """``frames`` of ``cfg`` with ``rows`` (field -> [R, ...], :func:`parked_rows`) inserted at the end
+    of the fluid block of every per-particle field, in every frame."""
+    fields, _ = split_frames(cfg, frames)
+    missing = sorted(set(fields) ^ set(rows))
+    if missing:
+        raise ValueError(f"frames {missing}: the per-particle fields before and after the pool's growth differ")
+    f1 = cfg.phases["fluid"][1]
+    out = dict(frames)
+    for k, a in fields.items():
+        pad = np.broadcast_to(rows[k].astype(a.dtype), (a.shape[0],) + rows[k].shape)
+        out[k] = np.concatenate([a[:, :f1], pad, a[:, f1:]], axis=1)
+    return out
+
+
+def _pool_refusal(cfg, grown: int, first_cfg, save_fn, make_save) -> str:
+    """Why a pool that ran dry cannot be grown now ("" if it can)."""
+    if grown >= MAX_POOL_GROWTHS:
+        return (f"not here: it grew {grown} times in this run (MAX_POOL_GROWTHS; n_fluid {first_cfg.n_fluid} -> "
+                f"{cfg.n_fluid}), so the outlets do not give slots back fast enough")
+    if make_save is None and save_fn is not default_save:
+        return ("not here: the run's save_fn was built for the old config (pass make_save=, a function of the "
+                "config that returns its save_fn, to driver.run)")
+    return ""
+
+
 def _frames_before(start_step: int, steps_per_frame: int, n: int, error_step: int) -> int:
     """How many of a chunk's ``n`` frames (frame i at step start_step + (i + 1) steps_per_frame)
     come before ``error_step``, the first step whose state is bad."""
@@ -93,7 +153,7 @@ def _write_chunk(writer, cfg, frames, diagnostics_fn, checkpoint):
 
 def run(cfg, params, state, *, n_frames: int, steps_per_frame: int, frames_per_chunk: int = 10,
         writer=None, save_fn: Callable = default_save, progress: bool = True, nbrs=None,
-        diagnostics_fn: Callable | None = None) -> RunResult:
+        diagnostics_fn: Callable | None = None, make_save: Callable | None = None) -> RunResult:
     """Run ``n_frames`` frames in chunks of ``frames_per_chunk`` frames.
 
     After each chunk the host checks the neighbour-list overflow flag (on overflow the list
@@ -107,11 +167,25 @@ def run(cfg, params, state, *, n_frames: int, steps_per_frame: int, frames_per_c
     from. Chunks that compile are timed apart (``compile_s``) from those on compiled code
     (``wall_s``, ``timed_steps``). To continue a run, pass the state and lists of
     :func:`restore` as ``state`` and ``nbrs``.
+
+    A chunk that ends with the inlet pool run dry (error bits exactly ``ERR_POOL``: a refill found
+    too few parked slots, nothing else went wrong) is recomputed from its start with the pool
+    grown (:func:`grow_pool`, ×1.5; a new config, so one recompile), at most
+    :data:`MAX_POOL_GROWTHS` times per run: the frames before have their fluid block padded with
+    the new slots' parked rows (:func:`parked_rows`), the ``writer``'s fluid datasets widened alike
+    (``FrameWriter.grow_phase``), and the result carries the config its state belongs to
+    (``RunResult.cfg``). A ``save_fn`` built for one config (e.g. ``awj_impact.make_save(cfg)``)
+    cannot follow: pass ``make_save`` (config -> save_fn) instead, or the growth is refused with
+    the pool's error. ``save_fn`` and ``make_save`` are exclusive.
     """
     for name, value in (("n_frames", n_frames), ("steps_per_frame", steps_per_frame),
                         ("frames_per_chunk", frames_per_chunk)):
         if not (isinstance(value, (int, np.integer)) and value >= 1):
             raise ValueError(f"{name} = {value!r}: must be an integer >= 1")
+    if make_save is not None:
+        if save_fn is not default_save:
+            raise ValueError("save_fn and make_save: pass one (make_save(cfg) gives the save_fn of each config)")
+        save_fn = make_save(cfg)
     check_state(cfg, state)
     check_dt(cfg, params, state=state)
     if nbrs is None:
@@ -121,14 +195,15 @@ def run(cfg, params, state, *, n_frames: int, steps_per_frame: int, frames_per_c
     from tqdm.auto import tqdm
 
     bar = tqdm(total=n_frames, desc=cfg.name, unit="frame", disable=not progress)
-    chunks, done, recomputed = [], 0, 0
+    chunks, done, recomputed, grown = [], 0, 0, 0
+    first_cfg = cfg
     wall = compile_s = 0.0
     timed_steps = 0
-    compiled = set()  # (chunk length, capacities) already compiled
+    compiled = set()  # (config, chunk length, capacities) already compiled
     while done < n_frames:
         n = min(frames_per_chunk, n_frames - done)
         start_state, start_nbrs = state, nbrs
-        key = (n,) + neighbors.capacity_key(start_nbrs)
+        key = (cfg, n) + neighbors.capacity_key(start_nbrs)
         t0 = _time.perf_counter()
         new_state, new_nbrs, frames = rollout(cfg, params, start_state, start_nbrs, n, steps_per_frame, save_fn)
         overflow = bool(neighbors.overflowed(new_nbrs))
@@ -149,6 +224,23 @@ def run(cfg, params, state, *, n_frames: int, steps_per_frame: int, frames_per_c
                 state = state._replace(dem=state.dem._replace(pair_spring=dem.realign_springs(
                     state.dem.pair_spring, start_nbrs.dem.idx, nbrs.dem.idx)))
             continue
+        code = int(new_state.error)
+        refusal = _pool_refusal(cfg, grown, first_cfg, save_fn, make_save) if code == ERR_POOL else None
+        if refusal == "":
+            # The pool ran dry (and nothing else went wrong): recompute the chunk from its saved start
+            # with a larger pool, as for an overflow; the frames so far get the new slots' parked rows.
+            grown += 1
+            new_cfg, state, nbrs = grow_pool(cfg, params, start_state, start_nbrs)
+            save_fn = save_fn if make_save is None else make_save(new_cfg)
+            rows = parked_rows(cfg, new_cfg, params, state, save_fn)
+            chunks = [_pad_frames(cfg, c, rows) for c in chunks]
+            if writer is not None:
+                writer.grow_phase("fluid", new_cfg.n_fluid, rows)
+            _log.info("%s: the inlet pool ran dry at step %d; recomputing the chunk from step %d with the pool "
+                      "grown from %d to %d slots", cfg.name, int(new_state.error_step), int(start_state.step),
+                      cfg.n_fluid, new_cfg.n_fluid)
+            cfg = new_cfg
+            continue
         if key in compiled:
             wall += elapsed
             timed_steps += n * steps_per_frame
@@ -156,9 +248,9 @@ def run(cfg, params, state, *, n_frames: int, steps_per_frame: int, frames_per_c
             compile_s += elapsed
             compiled.add(key)
         frames = jax.tree_util.tree_map(np.asarray, frames)
-        if int(new_state.error):
+        if code:
             # Keep what was valid: the frames before the failing step, then stop with its message.
-            message = diagnostics.describe_error(cfg, new_state)
+            message = diagnostics.describe_error(cfg, new_state, pool_note=refusal)
             keep = _frames_before(int(start_state.step), steps_per_frame, n, int(new_state.error_step))
             if keep and writer is not None:
                 valid = jax.tree_util.tree_map(lambda a: a[:keep], frames)
@@ -174,4 +266,4 @@ def run(cfg, params, state, *, n_frames: int, steps_per_frame: int, frames_per_c
         bar.update(n)
     bar.close()
     all_frames = {k: np.concatenate([c[k] for c in chunks]) for k in chunks[0]} if chunks else {}
-    return RunResult(state, nbrs, all_frames, wall, compile_s, recomputed, timed_steps)
+    return RunResult(state, nbrs, all_frames, wall, compile_s, recomputed, timed_steps, grown, cfg)
