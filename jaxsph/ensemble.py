@@ -46,6 +46,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from . import diagnostics, integrate, neighbors
 from .compilation import CPU_COMPILER_OPTIONS
 from .driver import SimulationError
+from .state import ERR_POOL
 
 AXIS = "members"
 MAX_RECOMPUTES = 20
@@ -264,6 +265,11 @@ def run_ensemble(cfg, params, state_batch, nbrs=None, *, n_frames: int, steps_pe
         (``pad=True``) or refused with a ValueError.
     check: raise ``driver.SimulationError`` naming the member if a member's state carries an
         error bit (NaN, particle left the box).
+
+    An inlet pool that ran dry (``ERR_POOL``) raises whatever ``check`` says: the members share one
+    config, so the pool is not grown here as ``driver.run`` grows it, and the frames after it are of
+    a starved jet; the message names the fix (a larger reserve, or every member grown with
+    ``boundaries.grow_pool`` before the run).
     """
     params_axis = _hashable_axes(params_axis)
     n = size(state_batch)
@@ -311,6 +317,13 @@ def run_ensemble(cfg, params, state_batch, nbrs=None, *, n_frames: int, steps_pe
                        for nb_i, s0, s1 in zip(lists, starts, ends)])
         start_nbrs, _ = allocate_neighbors(cfg, state_batch, caps)
     out_state, out_nbrs, frames = (_take(x, n) for x in (out_state, out_nbrs, frames))
+    dry = np.flatnonzero(np.asarray(out_state.error) & ERR_POOL)
+    if dry.size:
+        i = int(dry[0])
+        raise SimulationError(
+            f"ensemble members {dry.tolist()}: " + diagnostics.describe_error(
+                cfg, member(out_state, i), pool_note="not in an ensemble, whose members share one config (or grow "
+                f"every member's start state to one n_fluid > {cfg.n_fluid} with boundaries.grow_pool before the run)"))
     if check:
         err = np.asarray(out_state.error)
         if err.any():

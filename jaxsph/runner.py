@@ -26,7 +26,7 @@ import numpy as np
 class SceneRun(NamedTuple):
     result: object  # driver.RunResult of the frames this call computed
     path: Path
-    cfg: object
+    cfg: object  # the config of the run's final state (result.cfg: another n_fluid once an inlet pool grew)
     params: object
     n_frames: int  # frames of the whole run (the plan)
     steps_per_frame: int
@@ -69,6 +69,12 @@ def _save_fn(mod, cfg):
     return _SAVE_FNS.setdefault((mod.__name__, cfg), mod.make_save(cfg))
 
 
+def _make_save(mod):
+    """``cfg -> save_fn`` of scene ``mod`` (:func:`_save_fn`), for ``driver.run(make_save=...)``: a run
+    whose inlet pool grows continues with the save_fn of its new config."""
+    return lambda cfg: _save_fn(mod, cfg)
+
+
 def run_scene(scene: str, overrides: dict | None = None, out=None, *, overwrite: bool = False,
               frames: int | None = None, frames_per_chunk: int = 10, progress: bool = True,
               announce=None) -> SceneRun:
@@ -91,19 +97,21 @@ def run_scene(scene: str, overrides: dict | None = None, out=None, *, overwrite:
                         overwrite=overwrite) as writer:
         try:
             res = driver.run(cfg, params, state, n_frames=n_frames, steps_per_frame=spf,
-                             frames_per_chunk=frames_per_chunk, writer=writer, save_fn=_save_fn(mod, cfg),
+                             frames_per_chunk=frames_per_chunk, writer=writer, make_save=_make_save(mod),
                              progress=progress)
         except driver.SimulationError as e:
             raise driver.SimulationError(f"{e}\n({_where(writer, path)})") from None
-    return SceneRun(res, path, cfg, params, n_frames, spf, 0)
+    return SceneRun(res, path, res.cfg, params, n_frames, spf, 0)
 
 
 def resume(path, *, scene: str | None = None, overrides: dict | None = None, frames_per_chunk: int = 10,
            progress: bool = True, announce=None) -> SceneRun:
     """Continue the run in ``path`` from its latest checkpoint to the end of its plan. The scene
     and overrides come from the file; ``scene`` / ``overrides``, if given, must agree with them.
-    ``path`` is replaced only once the continuation has its first chunk."""
-    from . import driver, io, params as P, scenes
+    ``path`` is replaced only once the continuation has its first chunk. A run whose inlet pool grew
+    continues with the grown pool: the rebuilt scene is grown to the checkpoint's pool size (and on to
+    the file's fluid width if a growth's chunk never committed) before the state is restored."""
+    from . import boundaries, driver, io, params as P, scenes
 
     path = Path(path)
     if not path.is_file():
@@ -123,9 +131,21 @@ def resume(path, *, scene: str | None = None, overrides: dict | None = None, fra
     cfg, params, template = mod.build(**stored)
     _check_same_params(path, P.to_numpy(params), stored_params)
     n_frames, spf = int(meta["n_frames"]), int(meta["steps_per_frame"])
+    ck = io.read_checkpoint(path)
+    if ck is not None and cfg.physics.inlet is not None:
+        # the run's pool grew (driver.run): the checkpoint is of the grown config, which the growth
+        # rule rebuilds from the scene's and the pool's size alone (boundaries.growth_geometry)
+        cfg, template = boundaries.grow_pool(cfg, params, template, int(ck.arrays["pool/role"].shape[0]))
     writer, ck = io.FrameWriter.resume(path, phases=cfg.phases, dim=cfg.dim)
     with writer:
         state, nbrs = driver.restore(cfg, template, ck.arrays)
+        width = writer.phase_width("fluid") if cfg.physics.inlet is not None else 0
+        if width > cfg.n_fluid:
+            # the file's fluid datasets were widened for a growth whose recomputed chunk never committed:
+            # the growth was from this checkpoint's state (a chunk's start), so it is redone here
+            old = cfg
+            cfg, state, nbrs = driver.grow_pool(cfg, params, state, nbrs, width)
+            writer.grow_phase("fluid", cfg.n_fluid, driver.parked_rows(old, cfg, params, state, _save_fn(mod, cfg)))
         remaining = n_frames - ck.frames
         if announce is not None:
             announce(cfg, params, n_frames, spf, first_frame=ck.frames)
@@ -133,11 +153,11 @@ def resume(path, *, scene: str | None = None, overrides: dict | None = None, fra
             raise ValueError(f"resume: {path} is complete ({ck.frames} of {n_frames} frames)")
         try:
             res = driver.run(cfg, params, state, n_frames=remaining, steps_per_frame=spf, nbrs=nbrs,
-                             frames_per_chunk=frames_per_chunk, writer=writer, save_fn=_save_fn(mod, cfg),
+                             frames_per_chunk=frames_per_chunk, writer=writer, make_save=_make_save(mod),
                              progress=progress)
         except driver.SimulationError as e:
             raise driver.SimulationError(f"{e}\n({_where(writer, path)})") from None
-    return SceneRun(res, path, cfg, params, n_frames, spf, ck.frames)
+    return SceneRun(res, path, res.cfg, params, n_frames, spf, ck.frames)
 
 
 def _meta(scene, overrides, cfg, n_frames, spf, version) -> dict:

@@ -91,8 +91,8 @@ def _merge(overrides):
         raise ValueError(f"eos_set = {o['eos_set']!r}: must be one of {sorted(P.WATER_MIE_GRUNEISEN)}")
     if rh is not None:
         C.positive("release_height", rh, "abrasive centre above the copper [m]")
-    if res is not None:
-        C.integer("reserve", res, 0, "parked slots beyond the start-up estimate")
+    if res is not None:  # its lower bound (the pool keeps the column and the buffer) is checked by build
+        o["reserve"] = C.integer("reserve", res, -(2 ** 31), "parked slots beyond the start-up estimate")
     C.at_least("width", o["width"], 4 * o["jet_width"], "copper width [m]", lo_text="4 jet widths")
     b = round(o["jet_width"] / o["dx"]) * o["dx"]  # the jet the lattice builds: round(b/dx) columns
     if abs(o["offset"]) + 0.5 * o["diameter"] > 0.5 * b + 1e-9 * o["dx"]:
@@ -130,7 +130,12 @@ def build(**overrides):
     n_col = col_rows * cols
     n_buf = o["buffer_rows"] * cols
     fill = int(math.ceil((0.5 * o["width"] + 2 * margin) / dx)) * cols
+    # a negative reserve takes slots off the start-up estimate: the pool runs dry early and driver.run
+    # grows it (tests/test_pool_growth.py)
     reserve = max(2 * n_buf, fill // 2) if o["reserve"] is None else o["reserve"]
+    if reserve < -fill:
+        raise ValueError(f"reserve = {reserve}: must be >= -{fill} (the start-up inflow estimate of {fill} slots; "
+                         "the pool holds at least the column in the domain and the buffer)")
     n_pool = n_col + n_buf + fill + reserve
     per_row = int((box_w - 2 * dx) // dx)
     lot_rows = int(math.ceil(n_pool / per_row))
@@ -380,8 +385,12 @@ def run_case(abrasive, size="ci", dtype="float32", frames=240, t_end=None, **kw)
     cfg, params, state = build(abrasive=abrasive, dtype=dtype, **o)
     n_frames, spf = run_plan(cfg, params, t_end=t_end, n_frames=frames)
     res = driver.run(cfg, params, state, n_frames=n_frames, steps_per_frame=spf, frames_per_chunk=frames // 4,
-                     save_fn=make_save(cfg, fields=False), progress=False)
+                     make_save=_scalar_save, progress=False)
     return cfg, params, state, res
+
+
+def _scalar_save(cfg):
+    return make_save(cfg, fields=False)
 
 
 def _continue(cfg, params, res, n_frames, spf):
@@ -390,9 +399,8 @@ def _continue(cfg, params, res, n_frames, spf):
     from .. import driver
 
     try:
-        return driver.run(cfg, params, res.state, nbrs=res.nbrs, n_frames=n_frames, steps_per_frame=spf,
-                          frames_per_chunk=max(1, n_frames // 4), save_fn=make_save(cfg, fields=False),
-                          progress=False), ""
+        return driver.run(res.cfg, params, res.state, nbrs=res.nbrs, n_frames=n_frames, steps_per_frame=spf,
+                          frames_per_chunk=max(1, n_frames // 4), make_save=_scalar_save, progress=False), ""
     except driver.SimulationError as e:
         return None, str(e)
 
@@ -453,7 +461,9 @@ def validate(size="ci", dtype="float32"):
                           message=message[:400]))
         if res2 is None:
             continue
-        summary[kind] = dict(crater=crater_depth(cfg, state, res2.state), eps=float(res2.frames["max_plastic_strain"][-1]))
+        state0 = boundaries.grow_pool(cfg, params, state, res2.cfg.n_fluid)[1]  # its rows as res2's, if the pool grew
+        summary[kind] = dict(crater=crater_depth(res2.cfg, state0, res2.state),
+                             eps=float(res2.frames["max_plastic_strain"][-1]))
         out.append(metric(case, "max_plastic_strain_at_120us", summary[kind]["eps"], 0.13, 0.30, **common,
                           source="the paper, Fig. 8: maximum plastic strain ≈ 0.13",
                           t_end_us=float(res2.frames["time"][-1]) * 1e6,
