@@ -215,7 +215,8 @@ class InletPool(SubModel):
     """The jet's pool of fluid slots (``config.InletModel``): after the SPH corrector, the buffer
     keeps its prescribed inflow state, slots cross the inlet plane and leave through outlets, and
     the buffer is refilled from the parked slots (:func:`jaxsph.boundaries.pool_step`). A refill
-    that finds too few parked slots sets ERR_POOL (the driver stops and names the shortfall)."""
+    that finds too few parked slots sets ERR_POOL: the driver grows the pool and recomputes the
+    chunk (``boundaries.grow_pool``), or stops and names the shortfall where it cannot."""
 
     name = "inlet"
 
