@@ -58,7 +58,7 @@ def test_members_share_one_config_and_compile_once(jet_ensemble):
     module compiled the same program first)."""
     e = jet_ensemble
     cfg, res = e["cfg"], e["res"]
-    assert (cfg.n_fluid, cfg.n_solid, cfg.n_support, cfg.n_dem) == (627, 144, 48, 1)
+    assert (cfg.n_fluid, cfg.n_solid, cfg.n_support, cfg.n_dem) == (546, 144, 48, 1)  # the tiny jet's layout
     assert res.recomputed == 0 and res.n_devices == 1 and res.padded == 0
     assert all(s.recomputed_chunks == 0 for s in e["singles"])
     assert e["traces"] <= 2

@@ -132,7 +132,11 @@ def build(**overrides):
     fill = int(math.ceil((0.5 * o["width"] + 2 * margin) / dx)) * cols
     # a negative reserve takes slots off the start-up estimate: the pool runs dry early and driver.run
     # grows it (tests/test_pool_growth.py)
-    reserve = max(2 * n_buf, fill // 2) if o["reserve"] is None else o["reserve"]
+    # The default reserve is two full buffers. The start-up estimate alone is generous: with the former
+    # default max(2 n_buf, fill / 2) the fewest parked slots over 120 µs of Type 1 were 439 of 1456
+    # (CI size) and 968 of 4845 (the paper's dx), slots that cost pair work in every step; with two
+    # buffers ~220 stay parked at both sizes, and a shortfall grows the pool (one recompile).
+    reserve = 2 * n_buf if o["reserve"] is None else o["reserve"]
     if reserve < -fill:
         raise ValueError(f"reserve = {reserve}: must be >= -{fill} (the start-up inflow estimate of {fill} slots; "
                          "the pool holds at least the column in the domain and the buffer)")
