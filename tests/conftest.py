@@ -151,3 +151,23 @@ def impact_run():
         return out
 
     return run
+
+
+# The small jet of tests/test_inlet.py and tests/test_inlet_bodies.py: awj_impact's jet of 6 columns at
+# dx = 0.06 mm onto 1.44 mm x 0.36 mm of copper, released 0.5 mm above it, float64 (with abrasive="none"
+# here; test_inlet_bodies adds a disk or a rigid body to the same geometry)
+SMALL_JET = dict(width=1.44e-3, height=0.36e-3, base_layers=2, jet_width=0.36e-3, release_height=0.5e-3,
+                 dtype="float64")
+
+
+@pytest.fixture(scope="session")
+def small_jet():
+    """awj_impact(abrasive="none", **SMALL_JET) prepared once: (cfg, params, built state, state with its
+    initial rates, lists at the initial occupancy). tests/test_inlet.py's run starts from them, and
+    tests/test_inlet_bodies.py evaluates its reference rates (the same cfg) on lists of these
+    capacities: the neighbour builds and evaluate_rates compile once for both files."""
+    from jaxsph import integrate
+
+    cfg, params, state = scenes.build("awj_impact", abrasive="none", **SMALL_JET)
+    state0, nbrs0 = integrate.prepare(cfg, params, state)
+    return cfg, params, state, state0, nbrs0

@@ -9,22 +9,23 @@ moving at V); linear momentum of a free configuration with every pairing of the 
 import numpy as np
 import pytest
 
-from jaxsph import boundaries, driver, integrate, neighbors, scenes
+from jaxsph import boundaries, driver, integrate, neighbors
 from jaxsph.state import BUFFER, FREE, PARKED
 
 from test_neighbors import brute_pairs, list_pairs
 
-SMALL = dict(width=1.44e-3, height=0.36e-3, base_layers=2, jet_width=0.36e-3, release_height=0.5e-3,
-             dtype="float64")
 STEPS = 50  # per frame
 FRAMES = 48  # 2 400 steps, ~5.3 µs: the film reaches both outlets, several refills
 
 
 @pytest.fixture(scope="module")
-def jet():
-    cfg, params, state = scenes.build("awj_impact", abrasive="none", **SMALL)
+def jet(small_jet):
+    """driver.run of the small jet (conftest.small_jet) from its lists at the initial occupancy, in
+    chunks of one frame: a list that overflows costs one frame's recompute (not the whole run's),
+    and test_the_list_is_exact_right_after_a_refill replays frames with the same compiled rollout."""
+    cfg, params, state, state0, nbrs0 = small_jet
     traces = integrate.trace_count()
-    res = driver.run(cfg, params, state, n_frames=FRAMES, steps_per_frame=STEPS, frames_per_chunk=FRAMES,
+    res = driver.run(cfg, params, state0, nbrs=nbrs0, n_frames=FRAMES, steps_per_frame=STEPS, frames_per_chunk=1,
                      progress=False)
     return cfg, params, state, res, integrate.trace_count() - traces
 
@@ -76,7 +77,10 @@ def test_the_list_is_exact_right_after_a_refill(jet):
     jump = int(np.nonzero(np.diff(res.frames["pool_buffer"]) > 0)[0][0]) + 1  # the frame with the refill
     nbrs = neighbors.allocate_at(cfg, state0, neighbors.capacities(res.nbrs))  # the run's capacities
     state = integrate.evaluate_rates(cfg, params, state0, nbrs)
-    state, nbrs, _ = integrate.rollout(cfg, params, state, nbrs, jump, STEPS)
+    traces = integrate.trace_count()
+    for _ in range(jump):  # frame by frame, as driver.run called it: the run's compiled rollout
+        state, nbrs, _ = integrate.rollout(cfg, params, state, nbrs, 1, STEPS, integrate.default_save)
+    assert integrate.trace_count() == traces
     before = int(np.sum(np.asarray(state.pool.role) == BUFFER))
     for _ in range(STEPS):
         state, nbrs, _ = integrate.rollout(cfg, params, state, nbrs, 1, 1)
@@ -94,7 +98,7 @@ def test_the_list_is_exact_right_after_a_refill(jet):
     assert want <= have, f"{len(want - have)} pairs within 2h missing after the refill"
 
 
-def test_a_pool_that_runs_dry_is_flagged_and_named():
+def test_a_pool_that_runs_dry_is_flagged_and_named(small_jet):
     """A refill that finds fewer parked slots than its rows need: pool_step says so (ERR_POOL in
     the step), and the driver's message names the shortfall."""
     import jax.numpy as jnp
@@ -102,7 +106,7 @@ def test_a_pool_that_runs_dry_is_flagged_and_named():
     from jaxsph import diagnostics
     from jaxsph.state import ERR_POOL
 
-    cfg, params, state = scenes.build("awj_impact", abrasive="none", **SMALL)
+    cfg, params, state = small_jet[:3]
     inl = cfg.physics.inlet
     f = slice(0, cfg.n_fluid)
     role = np.asarray(state.pool.role)
@@ -123,8 +127,8 @@ def test_a_pool_that_runs_dry_is_flagged_and_named():
     assert "larger reserve" in msg
 
 
-def test_buffer_lattice_and_parking_sites_geometry():
-    cfg, params, state = scenes.build("awj_impact", abrasive="none", **SMALL)
+def test_buffer_lattice_and_parking_sites_geometry(small_jet):
+    cfg, params, state = small_jet[:3]
     inl = cfg.physics.inlet
     buf = boundaries.buffer_lattice(inl, cfg.dx)
     assert buf.shape == (inl.buffer_rows * inl.columns, 2)

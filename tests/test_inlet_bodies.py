@@ -16,7 +16,7 @@ from jaxsph import coupling, integrate, neighbors, rigid, scenes
 from jaxsph.kernels import get_kernel
 from jaxsph.state import FREE, PARKED, to_arrays
 
-from test_inlet import SMALL
+from conftest import SMALL_JET as SMALL
 
 STEPS = 20  # per frame; the body crosses the outlet in the first frame (6 µm at 200 m/s: ~14 steps)
 FRAMES = 3
@@ -106,7 +106,7 @@ def test_the_body_is_parked_counted_and_held(run):
     assert np.sum(live) >= PATCH
 
 
-def test_water_and_copper_feel_nothing_of_the_parked_body(run):
+def test_water_and_copper_feel_nothing_of_the_parked_body(run, small_jet):
     """The rates of every live fluid row and every copper row with the body parked equal those of
     the same rows in the scene without an abrasive (reference: abrasive="none", to 1e-12 of the
     largest). Parked slots (mass 0) near the site are not compared: they act on nothing, and
@@ -114,12 +114,14 @@ def test_water_and_copper_feel_nothing_of_the_parked_body(run):
     kind, cfg, params, _, out, _, caps = run
     n = cfg.n_fluid + cfg.n_solid + cfg.n_support  # fluid, then copper; rigid rows last
     got = integrate.evaluate_rates(cfg, params, out, neighbors.allocate_at(cfg, out, caps))
-    cfg0, params0, s0 = scenes.build("awj_impact", abrasive="none", **SMALL)
+    cfg0, params0, s0, _, nbrs0 = small_jet  # the same geometry without an abrasive (conftest)
     assert cfg0.n_sph == n
     ref = s0._replace(position=out.position[:n], velocity=out.velocity[:n], density=out.density[:n],
                       mass=out.mass[:n], solid=out.solid, pool=out.pool._replace(body_exit_time=s0.pool.body_exit_time),
                       time=out.time, step=out.step)
-    want = integrate.evaluate_rates(cfg0, params0._replace(dt=params.dt), ref, neighbors.allocate(cfg0, ref))
+    # on lists of the small jet's capacities (raised where ref needs more): its compiled rates
+    nbrs = neighbors.allocate_at(cfg0, ref, neighbors.capacities(nbrs0))
+    want = integrate.evaluate_rates(cfg0, params0._replace(dt=params.dt), ref, nbrs)
     live = np.asarray(out.mass[:n]) > 0  # a parked slot's rates are discarded (pool_step: a = 0, Dρ̄/Dt = 0)
     assert np.sum(~live) > 0
     for name, a, b in (("acceleration", got.acceleration[:n][live], want.acceleration[live]),
