@@ -14,7 +14,6 @@ defeats a 1 % recovery. Clipped, the force reaches 0 continuously before the dis
 the first contact's entry does not depend on (k_n, e), so the loss is continuous and piecewise
 smooth (second differences 16 × the median, the kinks of the clip).
 """
-import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
@@ -79,7 +78,7 @@ def test_scene_resolves_one_contact(bounce):
     """The 1000 steps cover approach, one full contact and the rebound, and the contact spans
     >= 20 steps even at the stiffest start value (k_n = 1.3e5): the forward model the other
     tests differentiate is the one intended."""
-    cfg, params, target = bounce["cfg"], bounce["params"], np.asarray(bounce["target"])
+    params, target = bounce["params"], np.asarray(bounce["target"])
     m = float(bounce["state"].dem.mass[0])
     zeta = float(dem.clipped_damping_ratio(E_TRUE))  # the clipped law's ζ realising e
     steps_per_contact = float(dem.clipped_contact_time(START["dem.k_n"], m, zeta)) / float(params.dt)
@@ -92,11 +91,13 @@ def test_scene_resolves_one_contact(bounce):
 
 @pytest.fixture(scope="module")
 def gradient(bounce):
-    """Reverse-mode gradient of the loss at the start point, and the jitted loss for FD."""
+    """Reverse-mode gradient of the loss at the start point, and the loss for FD: both from
+    loss.value_and_grad, the compiled program calibrate runs (one compile serves this check and the
+    twin experiments below)."""
     loss, start = bounce["loss"], bounce["start"]
     theta0 = calibrate.to_theta(start, NAMES)
-    grad = jax.jit(jax.grad(loss))(theta0, start)
-    return theta0, {k: float(v) for k, v in grad.items()}, jax.jit(loss)
+    _, grad = loss.value_and_grad(theta0, start)
+    return theta0, {k: float(v) for k, v in grad.items()}, lambda theta, p: loss.value_and_grad(theta, p)[0]
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -187,9 +188,15 @@ def test_density_is_a_named_parameter(bounce):
 
     names = ("dem.density",)
     start = P.replace(params, "dem.density", 0.8 * RHO_P)
-    loss = jax.jit(calibrate.make_loss(cfg, state, nbrs, NF, SPF, save_height, height, b["target"], names))
+    # the gradient and the loss values in calibrate's compiled program (the fit below reuses it)
+    value_and_grad = calibrate.make_loss(cfg, state, nbrs, NF, SPF, save_height, height, b["target"],
+                                         names).value_and_grad
     theta0 = calibrate.to_theta(start, names)
-    grad = float(jax.grad(loss)(theta0, start)["dem.density"])
+    grad = float(value_and_grad(theta0, start)[1]["dem.density"])
+
+    def loss(theta, p):
+        return value_and_grad(theta, p)[0]
+
     h = 1e-5
     fd = (float(loss({"dem.density": theta0["dem.density"] + h}, start))
           - float(loss({"dem.density": theta0["dem.density"] - h}, start))) / (2 * h)
