@@ -453,15 +453,18 @@ def _pile():
 @pytest.fixture(scope="module")
 def pile_runs():
     """24 disks poured into a 0.12 m wide box: once from a tight DEM list (it overflows as the pile
-    forms and the chunk is recomputed with a larger list), once with an ample list."""
+    forms and the chunk is recomputed with a larger list), once with an ample list: from the start,
+    the capacities the tight run ended with (they cover every state of it; reusing them reuses the
+    tight run's last compiled rollout, as conftest's dam_break_runs)."""
     from jaxsph import neighbors
 
     state, params = _pile()
     n_frames, spf = 30, 200  # 0.9 s
     tight = integrate.run(PILE, params, state, n_frames=n_frames, steps_per_frame=spf, frames_per_chunk=5,
                           progress=False)
-    ample_nb = neighbors.SceneNeighbors(None, None, neighbors.allocate_dem(PILE, state.dem.position, capacity=12,
-                                                                              cell_capacity=16))
+    k, cells = neighbors.capacities(tight.nbrs)
+    ample_nb = neighbors.SceneNeighbors(None, None, neighbors.allocate_dem(PILE, state.dem.position, capacity=k,
+                                                                              cell_capacity=cells))
     s0 = integrate.evaluate_rates(PILE, params, integrate.align_springs(PILE, state, ample_nb), ample_nb)
     ample = integrate.run(PILE, params, s0, n_frames=n_frames, steps_per_frame=spf, frames_per_chunk=5,
                           progress=False, nbrs=ample_nb)
