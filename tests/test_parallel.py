@@ -16,7 +16,7 @@ CHILD = textwrap.dedent("""
     import json, sys
     import jax, jax.numpy as jnp
     jax.config.update("jax_enable_x64", True)
-    from jaxsph import integrate, physics, scenes
+    from jaxsph import integrate, neighbors, physics, scenes
     from jaxsph.bench import _save_time_only
     cfg, params, state = scenes.build("dam_break", dx=0.03, dtype="float64")
     state, nbrs = integrate.prepare(cfg, params, state)
@@ -36,7 +36,7 @@ CHILD = textwrap.dedent("""
     pairs.PAIR_BLOCK = 64
     cfg2, params2, state2 = scenes.build("abrasive_impact", abrasive="rigid", width=1.44e-3, height=0.72e-3,
                                          dtype="float64")
-    state2, nbrs2 = integrate.prepare(cfg2, params2, state2)
+    nbrs2 = neighbors.allocate(cfg2, state2)  # only the lists: the rates below are of a moved state
     r0, r1 = cfg2.phases["rigid"]
     moved = state2._replace(  # the abrasive's particles pushed into contact range, random-ish velocities
         position=state2.position.at[r0:r1, 1].add(-2.2 * cfg2.dx),
@@ -53,7 +53,7 @@ CHILD = textwrap.dedent("""
     from test_fluid_solid import water_on_slab
     pairs.PAIR_BLOCK = 32
     cfg3, params3, state3 = water_on_slab()
-    state3, nbrs3 = integrate.prepare(cfg3, params3, state3)
+    nbrs3 = neighbors.allocate(cfg3, state3)
     moved3 = state3._replace(velocity=0.3 * jnp.sin(11.0 * jnp.arange(state3.velocity.size)).reshape(
         state3.velocity.shape))
     rhs3 = physics.make_rhs(cfg3)
