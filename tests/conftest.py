@@ -110,6 +110,12 @@ def hydrostatic_rollouts(hydrostatic_small):
 
 
 IMPACT_T_END, IMPACT_FRAMES = 1.5e-6, 15  # tests/test_impact.py's runs at the CFL dt: 15 frames of 33 steps
+# (K, cells) of each list of impact_run's first runs, as neighbors.capacities gives them: what the runs grew
+# to from the initial occupancy (measured; Type 1: the SPH-SPH list, then the SPH-to-disk list, whose K
+# grew 2 -> 5 -> 7 and cells 20 -> 25 -> 30 as the disk reached the copper; Type 2: the SPH-SPH list, K 24
+# -> 32, cells 80 -> 94 once the body's particles were near the copper's). A run that needs more still
+# grows them (the driver's recompute); a lower need only leaves padding.
+IMPACT_CAPS = {"dem": (24, 80, 7, 30), "rigid": (32, 94)}
 
 
 @pytest.fixture(scope="session")
@@ -120,13 +126,13 @@ def impact_run():
     (33 steps), with ai.make_save, one frame per chunk. ``state_fn(cfg, state)`` edits the built
     state first. tests/test_impact.py and tests/test_rigid.py run through it so that every run of
     one model (any length, dt, α, speed) reuses one compiled rollout: the same static arguments,
-    and lists at the capacities the model's earlier runs grew to (the first run of a model starts
-    at the initial occupancy and grows them on overflow, each growth a compile). Results without
-    state_fn are cached."""
+    and lists at the capacities the model's earlier runs grew to, from IMPACT_CAPS on (started at
+    the initial occupancy, the first run of a model grew them on overflow, each growth a compile;
+    allocate_at raises each capacity to what a state needs). Results without state_fn are cached."""
     from jaxsph import integrate, neighbors
     from jaxsph.scenes import abrasive_impact as ai
 
-    caps, steps, cache = {}, {}, {}
+    caps, steps, cache = dict(IMPACT_CAPS), {}, {}
 
     def run(abrasive, n_frames=IMPACT_FRAMES, state_fn=None, **build_kw):
         key = (abrasive, n_frames, tuple(sorted(build_kw.items())))
