@@ -78,6 +78,8 @@ def cluster(n=31, centre=1.295, radius=0.02):
 
 @functools.lru_cache(maxsize=None)
 def _jit_update(cfg):
+    """The jitted update_sph of ``cfg``, one per cfg: a fresh jax.jit(partial(...)) compiles again
+    even for the same cfg and shapes."""
     return jax.jit(functools.partial(neighbors.update_sph, cfg))
 
 
@@ -270,12 +272,12 @@ def test_jax_md_builder_gives_the_same_pairs(jittered):
     assert list_pairs(nbrs.idx, len(pos)) == brute_pairs(pos, cfg.cutoff)
     rng = np.random.default_rng(8)
     far = np.clip(pos + rng.uniform(-0.05, 0.05, pos.shape), 0.0, BOX - 1e-9)
-    rebuilt = jax.jit(functools.partial(neighbors.update_sph, cfg))(jnp.asarray(far), nbrs)
+    rebuilt = _jit_update(cfg)(jnp.asarray(far), nbrs)
     assert int(rebuilt.rebuilds) == 1 and not bool(neighbors.overflowed(rebuilt))
     assert list_pairs(rebuilt.idx, len(pos)) == brute_pairs(far, cfg.cutoff)
     squeezed = far.copy()
     squeezed[:40] = cluster(40)  # 40 particles into one cell: more than its capacity
-    over = jax.jit(functools.partial(neighbors.update_sph, cfg))(jnp.asarray(squeezed), rebuilt)
+    over = _jit_update(cfg)(jnp.asarray(squeezed), rebuilt)
     assert bool(neighbors.overflowed(over))
     fresh = neighbors.reallocate_sph(cfg, over, jnp.asarray(squeezed), [far, squeezed])
     assert not bool(neighbors.overflowed(fresh))
@@ -301,7 +303,7 @@ def test_wall_rows_list_their_non_wall_neighbours(dam_break_small):
         nbrs = neighbors.allocate_sph(c, jnp.asarray(pos), capacity=32)  # room for the random moves
         k = nbrs.idx.shape[1]
         assert neighbors.wall_capacity(k) < k
-        rebuilt = jax.jit(functools.partial(neighbors.update_sph, c))(
+        rebuilt = _jit_update(c)(
             jnp.asarray(moved), nbrs._replace(reference=nbrs.reference + 1.0))
         assert int(rebuilt.rebuilds) == 1
         for lst, p in ((nbrs, pos), (rebuilt, moved)):
@@ -326,7 +328,7 @@ def test_wall_row_overflow_is_flagged_and_recovered(dam_break_small):
     crowd[:28] = pos[j] + np.array([0.0, 0.6 * cfg.dx]) + 0.15 * cfg.cutoff * np.stack([np.cos(ang), np.sin(ang)], 1)
     count = len({i for i in range(28) if np.linalg.norm(crowd[i] - crowd[j]) < cfg.wall_cutoff})
     assert count > neighbors.wall_capacity(k)
-    over = jax.jit(functools.partial(neighbors.update_sph, cfg))(
+    over = _jit_update(cfg)(
         jnp.asarray(crowd), nbrs._replace(reference=nbrs.reference + 1.0))
     assert max(np.bincount([i for i, _ in brute_wall_pairs(crowd, cfg)])) <= k  # the rows fit in K
     assert bool(neighbors.overflowed(over)) and int(over.overflow) & neighbors.SPH_WALL_ROWS
@@ -350,7 +352,8 @@ def test_wall_skin_keeps_the_list_while_fluid_slides_over_walls(dam_break_small)
     cfg, _, state = dam_break_small
     n, nf = cfg.n_sph, cfg.n_fluid
     pos = np.asarray(state.position)
-    nbrs = neighbors.allocate_sph(cfg, jnp.asarray(pos), capacity=40)
+    # K = 32 as test_wall_rows_list_their_non_wall_neighbours: the same list and compiled update
+    nbrs = neighbors.allocate_sph(cfg, jnp.asarray(pos), capacity=32)
     update = _jit_update(cfg)
     skin, wall_skin = cfg.verlet_skin, cfg.verlet_wall_skin
     assert wall_skin == pytest.approx(1.6 * skin)
