@@ -25,10 +25,10 @@ from jaxsph import boundaries, driver, ensemble, integrate, io as jio, neighbors
 from jaxsph.scenes import awj_impact
 from jaxsph.state import ERR_POOL, FREE, PARKED
 
-from test_inlet import SMALL
+from conftest import SMALL_JET as SMALL
 from test_neighbors import brute_pairs, list_pairs
 
-RESERVE = -340  # 16 parked slots at t = 0 (the default reserve leaves 533)
+RESERVE = -340  # 16 parked slots at t = 0 (the default reserve leaves 452)
 FRAMES, STEPS = 7, 100  # one frame per chunk: the refill at ~step 540 falls in chunk 6, one chunk follows
 OVERRIDES = dict(SMALL, abrasive="none", reserve=RESERVE)
 
