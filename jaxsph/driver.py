@@ -67,6 +67,17 @@ def checkpoint_arrays(cfg, state, nbrs) -> dict:
     return arrays
 
 
+def _springs_onto(cfg, state, old_nbrs, new_nbrs, old_idx=None):
+    """``state`` with its DEM–DEM spring histories, aligned with the slots of ``old_nbrs``' DEM–DEM
+    list (or of the list ``old_idx``, a checkpoint's), carried onto those of ``new_nbrs``;
+    unchanged without DEM pair contacts."""
+    if not cfg.dem_pair_contacts:
+        return state
+    old_idx = old_nbrs.dem.idx if old_idx is None else old_idx
+    return state._replace(dem=state.dem._replace(pair_spring=dem.realign_springs(
+        state.dem.pair_spring, old_idx, new_nbrs.dem.idx)))
+
+
 def restore(cfg, template, arrays: dict):
     """``(state, nbrs)`` to continue a run from :func:`checkpoint_arrays`' ``arrays``: the state of
     ``template``'s structure (a freshly built scene's state) with the stored leaves, and neighbour
@@ -79,8 +90,7 @@ def restore(cfg, template, arrays: dict):
     if cfg.dem_pair_contacts:
         if dem_idx is None:
             raise ValueError("checkpoint: nbrs/dem_idx missing (the DEM spring histories cannot be realigned)")
-        state = state._replace(dem=state.dem._replace(pair_spring=dem.realign_springs(
-            state.dem.pair_spring, jnp.asarray(dem_idx), nbrs.dem.idx)))
+        state = _springs_onto(cfg, state, None, nbrs, old_idx=jnp.asarray(dem_idx))
     return align_springs(cfg, state, nbrs), nbrs
 
 
@@ -95,9 +105,7 @@ def grow_pool(cfg, params, state, nbrs, n_fluid: int | None = None) -> tuple:
     new_cfg, state = boundaries.grow_pool(cfg, params, state, n_fluid)
     check_state(new_cfg, state)
     new_nbrs = neighbors.allocate_at(new_cfg, state, neighbors.capacities(nbrs))
-    if new_cfg.dem_pair_contacts:
-        state = state._replace(dem=state.dem._replace(pair_spring=dem.realign_springs(
-            state.dem.pair_spring, nbrs.dem.idx, new_nbrs.dem.idx)))
+    state = _springs_onto(new_cfg, state, nbrs, new_nbrs)
     return new_cfg, align_springs(new_cfg, state, new_nbrs), new_nbrs
 
 
@@ -219,10 +227,7 @@ def run(cfg, params, state, *, n_frames: int, steps_per_frame: int, frames_per_c
                 _log.info("%s: recomputing the chunk from step %d: %s", cfg.name, int(start_state.step),
                           neighbors.describe_overflow(cfg, new_nbrs, [start_state, new_state]))
             nbrs = neighbors.reallocate(cfg, new_nbrs, start_state, [start_state, new_state])
-            state = start_state
-            if cfg.dem_pair_contacts:  # carry the contact history onto the new list's slots
-                state = state._replace(dem=state.dem._replace(pair_spring=dem.realign_springs(
-                    state.dem.pair_spring, start_nbrs.dem.idx, nbrs.dem.idx)))
+            state = _springs_onto(cfg, start_state, start_nbrs, nbrs)  # the contact history onto the new slots
             continue
         code = int(new_state.error)
         refusal = _pool_refusal(cfg, grown, first_cfg, save_fn, make_save) if code == ERR_POOL else None
