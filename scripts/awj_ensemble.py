@@ -79,7 +79,7 @@ def main(argv=None):
             d = float(np.max(np.abs(x - y)) / np.max(np.abs(y)))
             if d > worst:
                 worst, worst_key = d, f"state.{key}"
-        for key in ("abrasive_velocity", "abrasive_position", "max_plastic_strain", "plastic_work"):
+        for key in ("abrasive_velocity", "abrasive_position", "max_plastic_strain", "target_plastic_work"):
             x, y = np.asarray(res.frames[key][i], np.float64), np.asarray(single.frames[key], np.float64)
             d = float(np.max(np.abs(x - y)) / max(np.max(np.abs(y)), 1e-300))
             if d > worst:

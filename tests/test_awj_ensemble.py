@@ -100,7 +100,7 @@ def test_members_equal_their_single_runs(jet_ensemble):
         out = ensemble.member(res.state, i)
         for key in ("position", "velocity", "density"):
             worst = max(worst, rel(getattr(out, key), getattr(single.state, key)))
-        for key in ("abrasive_position", "abrasive_velocity", "max_plastic_strain", "plastic_work", "pool_inflow"):
+        for key in ("abrasive_position", "abrasive_velocity", "max_plastic_strain", "target_plastic_work", "pool_inflow"):
             worst = max(worst, rel(res.frames[key][i], single.frames[key]))
         np.testing.assert_array_equal(np.asarray(out.pool.role), np.asarray(single.state.pool.role))
     print(f"max relative member-vs-single difference: {worst:.2e}")

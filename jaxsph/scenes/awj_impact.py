@@ -312,7 +312,6 @@ def make_save(cfg, fields: bool = True):
         # the target's first law (diagnostics.target_energy): its kinetic, elastic, plastic and heat
         # energies against what the water and the abrasive delivered to it
         out.update({f"target_{k}": e for k, e in diagnostics.target_energy(cfg, params, state).items()})
-        out["plastic_work"] = out["target_plastic_work"]
         ab = abrasive_state(state)
         if ab is not None:
             centre, v = ab
@@ -540,7 +539,7 @@ def validate(size="ci", dtype="float32"):
                           source="the paper, Fig. 8: maximum plastic strain ≈ 0.13",
                           t_end_us=float(res2.frames["time"][-1]) * 1e6,
                           crater_depth_m=summary[kind]["crater"], jet_alone_max_plastic_strain_60us=jet_alone_eps,
-                          plastic_work_J_per_m=float(res2.frames["plastic_work"][-1]), **zone))
+                          plastic_work_J_per_m=float(res2.frames["target_plastic_work"][-1]), **zone))
     if len(summary) == 2:
         a, b2 = summary["dem"], summary["rigid"]
         out.append(metric("awj_impact[rigid vs dem]", "crater_depth_type2_over_type1", b2["crater"] / a["crater"], 1.0,

@@ -86,5 +86,5 @@ def member_metrics(cfg, state0, state, frames) -> dict:
     return dict(contact_time_us=t_c * 1e6, contact_speed_m_per_s=v_c,
                 crater_depth_um=A.crater_depth(cfg, state0, state) * 1e6,
                 max_plastic_strain=float(np.max(frames["max_plastic_strain"])),
-                plastic_work_J_per_m=float(np.asarray(frames["plastic_work"])[-1]),
+                plastic_work_J_per_m=float(np.asarray(frames["target_plastic_work"])[-1]),
                 final_velocity_m_per_s=[float(v_end[0]), float(v_end[1])])
