@@ -118,3 +118,6 @@ def test_plastic_strain_zones_split_at_the_abrasive():
     assert z["outside_abrasive_zone_max_plastic_strain"] == pytest.approx(0.2)
     assert z["max_at_x_over_dx"] == pytest.approx((pos[edge, 0] - x_ax) / cfg.dx)
     assert z["max_at_depth_over_dx"] == pytest.approx((y_top - pos[edge, 1]) / cfg.dx, abs=1e-6)
+    # a zone radius that is no radius is refused, naming the field
+    with pytest.raises(ValueError, match="reach = 0.0: must be a finite number > 0"):
+        A.plastic_strain_zones(cfg, frames, state, reach=0.0)

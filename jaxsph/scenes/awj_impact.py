@@ -419,6 +419,8 @@ def plastic_strain_zones(cfg, frames, state, reach: float = 3.0) -> dict:
     abrasive's centre at its closest approach (the frame of least ``abrasive_distance`` in
     ``frames``) and outside it (the jet's water hammer and film), and the maximum's place (x from
     the jet's axis, depth below the initial top row, in dx)."""
+    if not (math.isfinite(reach) and reach > 0):
+        raise ValueError(f"reach = {reach!r}: must be a finite number > 0 (the zone's radius in abrasive radii R)")
     s0, s1 = cfg.solid_range
     eps = np.asarray(state.solid.plastic_strain)
     pos = np.asarray(state.position)[s0:s1]
