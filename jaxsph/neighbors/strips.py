@@ -288,7 +288,8 @@ def _strip_needs(cfg, position) -> tuple:
     grid = _sph_grid(cfg)
     pos = jnp.asarray(position)
     cand = _sph_candidates(grid, pos)
-    _, count, _ = _build_sph(grid, pos, max(cand, 1), max(cand, 1))
+    wide = _round_up(max(cand, 1))  # rounded so that nearby candidate counts share one compile
+    _, count, _ = _build_sph(grid, pos, wide, wide)
     moving, walls = _split_counts(cfg, count)
     return (int(jnp.max(moving)) if moving.shape[0] else 0,
             int(jnp.max(walls)) if walls is not None and walls.shape[0] else 0, cand)
@@ -309,12 +310,18 @@ def _allocate_sph_strips(cfg, position, capacity: int | None = None, headroom: f
     if cell_capacity is None:
         cell_capacity = int(math.ceil(CELL_HEADROOM * need))
     cell_capacity = max(int(cell_capacity), 1)
-    _, count, _ = _build_sph(grid, position, cell_capacity, cell_capacity)
+    # One build at K = cell_capacity serves both the count and the list: the compaction puts the
+    # (k+1)-th kept candidate in slot k, so the first K columns of this list are the list built
+    # at K (a second build at K compiled the builder again, per allocation: ~1 s each in CI).
+    wide, count, _ = _build_sph(grid, position, cell_capacity, cell_capacity)
     occ = int(jnp.max(count))
     if capacity is None:
         capacity = cfg.nbr_capacity or _round_up(int(math.ceil(headroom * occ)) + 2)
     capacity = max(int(capacity), _strips_need(cfg, count), 1)
-    idx, _, _ = _build_sph(grid, position, capacity, cell_capacity)
+    n = position.shape[0]
+    idx = wide[:, :capacity]  # slots past a row's count hold n already
+    if capacity > cell_capacity:
+        idx = jnp.pad(idx, ((0, 0), (0, capacity - cell_capacity)), constant_values=n)
     over = jnp.asarray(need > cell_capacity)
     return SphNeighbors(idx, StripCells(over, cell_capacity), position, _flag(over, SPH_CELLS),
                         jnp.zeros((), jnp.int32))
