@@ -194,6 +194,14 @@ class CalibrationResult(NamedTuple):
     compile_s: float
 
 
+def init_state(optimizer, theta):
+    """``optimizer.init(theta)`` with every leaf strong-typed. optax's init leaves weak-typed
+    scalars (optax.lbfgs's counters and step sizes) that its update returns strong-typed, so the
+    jitted update traced and compiled a second time on the second iteration (6–8 s on 2 cores)."""
+    return jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype=x.dtype) if hasattr(x, "dtype") else x,
+                                  optimizer.init(theta))
+
+
 def _make_update(optimizer, f):
     """Jitted optimiser step. Optimisers taking extra arguments (``optax.lbfgs``'s line search)
     get ``value``, ``grad`` and ``value_fn`` (the loss of θ, traced into the same program)."""
@@ -250,7 +258,7 @@ def calibrate(cfg, params, state, *, names, target, observable: Callable, n_fram
     f = _objective(cfg, n_frames, steps_per_frame, save_fn, observable, names, checkpoint)
     vg = _value_and_grad(f)
     update = _make_update(optimizer, f)
-    opt_state = optimizer.init(theta)
+    opt_state = init_state(optimizer, theta)
 
     losses, values = [], {k: [] for k in names}
     best = (math.inf, theta)

@@ -209,3 +209,23 @@ def test_density_is_a_named_parameter(bounce):
     print(f"adam: rho_p {float(res.values['dem.density']):.6g}, {res.n_iterations} iterations, "
           f"{res.wall_s:.2f} s (+ {res.compile_s:.2f} s first)")
     assert float(res.values["dem.density"]) == pytest.approx(RHO_P, rel=1e-2)
+
+
+def test_lbfgs_update_compiles_once():
+    # optax.lbfgs's init state has weak-typed scalars that its update returns strong-typed; unless
+    # calibrate.init_state strips them, the jitted update compiles again on the second iteration.
+    import jax
+
+    def f(theta, *_):
+        return jnp.sum((theta["a"] - 1.0) ** 2), None
+
+    opt = optax.lbfgs()
+    update = calibrate._make_update(opt, f)
+    theta = {"a": jnp.zeros(2, jnp.float32)}
+    state = calibrate.init_state(opt, theta)
+    for _ in range(3):
+        loss, grad = jax.value_and_grad(lambda th: f(th)[0])(theta)
+        step, state = update(grad, state, theta, float(loss), None, None, None, None, None)
+        theta = optax.apply_updates(theta, step)
+    assert update._cache_size() == 1  # (optax.lbfgs().init unstripped: 2, optax 0.2.x)
+    assert float(jnp.max(jnp.abs(theta["a"] - 1.0))) < 1e-5  # and the fit still converges
