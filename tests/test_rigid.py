@@ -217,3 +217,24 @@ def test_neutrally_buoyant_disk_is_carried_by_the_water():
     assert np.abs(f[:, 0]).max() < 1e-6 * buoyancy  # symmetric pool
     drift = np.abs(res.frames["centre"][:, 0] - np.asarray(state.rigid.position)[0]).max()
     assert drift < cfg.dx, drift
+
+
+def test_released_disk_accelerates_with_the_cylinder_s_added_mass():
+    # Potential flow: a circular cylinder accelerating in still water carries an added mass
+    # C_a ρ_f π R² with C_a = 1 (e.g. Newman, Marine Hydrodynamics, 1977, §4.13), so a disk released
+    # under gravity starts at a = (ρ_s − ρ_f)/(ρ_s + ρ_f) g: 0.6 g for ρ_s = 4000. Fitted over
+    # 0.01–0.04 s, after the pressure field has formed (R/c0 = 5 ms) and before viscous drag grows.
+    # R = 5 dx here; at the jet's R = 1–2 dx the same fit gives C_a ≈ 2.1–2.3 (issue 12's note).
+    rho_s, rho_f, g = 4000.0, 1000.0, 9.81
+    cfg, params, state = rigid_disk_in_water(walls=True, gravity=True, body_density=rho_s)
+
+    def save(params, s):
+        return {"velocity": s.rigid.velocity}
+
+    spf = 8
+    res = integrate.run(cfg, params, state, n_frames=16, steps_per_frame=spf, save_fn=save, progress=False)
+    t = np.arange(1, 17) * spf * float(params.dt)
+    window = (t > 0.0095) & (t < 0.0395)
+    a = -np.polyfit(t[window], res.frames["velocity"][window, 0, 1], 1)[0]
+    expected = (rho_s - rho_f) / (rho_s + rho_f) * g
+    assert abs(a / expected - 1.0) < 0.10, (a, expected)

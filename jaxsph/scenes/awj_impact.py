@@ -59,7 +59,7 @@ CONTACT_TIME = 30.0e-6  # the paper's time of first contact [s] (sec. 4.3)
 DEFAULTS = dict(abrasive="dem", dx=0.06e-3, width=8.04e-3, height=2.40e-3, base_layers=3,
                 jet_width=1.02e-3, jet_speed=200.0, diameter=0.24e-3, rho_abrasive=7800.0,
                 offset=0.0, release_height=None, h_factor=1.25, h_c_factor=2.0, eos_set="paper",
-                alpha_water=1.0, beta_water=0.0, mu=1.0e-3,
+                alpha_water=1.0, beta_water=0.0, delta_water=0.0, mu=1.0e-3,
                 alpha=0.01, beta=0.01, as_epsilon=0.3, artificial_stress=False, av_reconstruction=True, plastic=True,
                 penetration=0.999, friction=0.3,
                 jet_front="round", buffer_rows=8, refill_rows=4, reserve=None, dtype="float32", dt=None, safety=0.7,
@@ -71,7 +71,8 @@ RULES = dict(C.SOLID_RULES, abrasive=("choice", ""), dx=("> 0", "particle spacin
              jet_speed=("> 0", "jet speed V [m/s]"), diameter=("> 0", "abrasive diameter d [m]"),
              rho_abrasive=("> 0", "abrasive density [kg/m^3]"), offset=("finite", "abrasive offset across the jet [m]"),
              h_c_factor=("> 0", "h_c / d"), eos_set=("choice", ""), alpha_water=(">= 0", "water AV α"),
-             beta_water=(">= 0", "water AV β"), mu=(">= 0", "water viscosity [Pa s]"), plastic=("bool", ""),
+             beta_water=(">= 0", "water AV β"),
+             delta_water=(">= 0", "water δ-SPH density diffusion δ (Molteni & Colagrossi; 0: off)"), mu=(">= 0", "water viscosity [Pa s]"), plastic=("bool", ""),
              av_reconstruction=("bool", ""),
              penetration=("[0, 1)", "penetration index χ of eq. 23"), friction=(">= 0", "μ of eq. 23's cap"),
              jet_front=("choice", ""), buffer_rows=("int >= 1", "rows of the inlet buffer"), refill_rows=("int >= 1", "rows per refill"),
@@ -192,14 +193,15 @@ def build(**overrides):
     v0 = (0.0, -V)
     eos_p = P.water_mie_gruneisen(o["eos_set"], dtype=dtype)
     fluid_model = FluidModel(eos="mie_gruneisen", viscosity="lo_shao" if o["mu"] > 0 else None, negative_pressure="clamp",
-                             artificial_viscosity=o["alpha_water"] > 0 or o["beta_water"] > 0)
+                             artificial_viscosity=o["alpha_water"] > 0 or o["beta_water"] > 0,
+                             density_diffusion="molteni" if o["delta_water"] > 0 else None)
     solid_model = SolidModel(eos="mie_gruneisen", plasticity="johnson_cook" if o["plastic"] else None,
                              artificial_stress=bool(o["artificial_stress"]), gradient_correction=False,
                              av_reconstruction=bool(o["av_reconstruction"]))
     sp = P.copper_params(alpha=o["alpha"], beta=o["beta"], as_epsilon=o["as_epsilon"], plastic=bool(o["plastic"]),
                          dtype=dtype)
     params = P.Params(fluid=P.fluid_params(eos_p, mu=o["mu"], alpha=o["alpha_water"], beta=o["beta_water"],
-                                           dtype=dtype),
+                                           delta=o["delta_water"], dtype=dtype),
                       gravity=jnp.zeros(2, dtype), dt=jnp.asarray(1.0, dtype), solid=sp,
                       inlet=P.InletParams(speed=jnp.asarray(V, dtype)))
     rho_cu = float(sp.eos.rho0)
