@@ -224,7 +224,8 @@ def test_released_disk_accelerates_with_the_cylinder_s_added_mass():
     # C_a ρ_f π R² with C_a = 1 (e.g. Newman, Marine Hydrodynamics, 1977, §4.13), so a disk released
     # under gravity starts at a = (ρ_s − ρ_f)/(ρ_s + ρ_f) g: 0.6 g for ρ_s = 4000. Fitted over
     # 0.01–0.04 s, after the pressure field has formed (R/c0 = 5 ms) and before viscous drag grows.
-    # R = 5 dx here; at the jet's R = 1–2 dx the same fit gives C_a ≈ 2.1–2.3 (issue 12's note).
+    # R = 5 dx here (0.94 × a); at the jet's R = 2 / 1 dx the same fit gives 0.87 / 0.72 × a, an
+    # effective C_a of 1.7 / 3.0 (issue 12's note).
     rho_s, rho_f, g = 4000.0, 1000.0, 9.81
     cfg, params, state = rigid_disk_in_water(walls=True, gravity=True, body_density=rho_s)
 
