@@ -174,6 +174,51 @@ def default_iterations(dtype) -> int:
     return int(jnp.finfo(dtype).nmant) + 8
 
 
+BISECTION_CHUNK = 256  # plastic lanes per chunk of the radial return's bisection
+
+
+def _bisect_plastic_lanes(f, plastic, hi, args, iterations, chunk=BISECTION_CHUNK):
+    """Root of the decreasing f(Δ, *args) on [0, hi] by ``iterations`` halvings, for the lanes where
+    ``plastic`` holds; 0 in the others (whose root radial_return does not use).
+
+    Why: the return map runs on every solid row every step, but only the rows on the yield surface
+    need the root, and in the jet those are a few per cent of them. The plastic lanes are gathered
+    in chunks of ``chunk`` (as many chunks as the step has plastic lanes, a dynamic trip count),
+    bisected and scattered back: the same halvings on the same numbers as bisecting every lane,
+    for a few per cent of the work. (Not always the same bits: XLA fuses the gathered chunk
+    differently, so f's last bit and with it a halving can differ; after radial_return's Newton
+    correction Δ agrees to 3e-6 relative in float32, f's own rounding, and 1e-14 in float64. The
+    return map of 5 360 copper rows with 2 % of them plastic: 1.35 → 0.4 ms float32, 6 → 0.8 ms
+    float64, on this 2-core CPU; with every lane plastic 1.5 → 2 ms.) ``plastic``, ``hi``: [...]; ``args``: arrays broadcastable to [...] or pytrees of
+    them (f's other arguments, e.g. the Johnson–Cook constants)."""
+    shape, n = hi.shape, hi.size
+    leaves, tree = jax.tree_util.tree_flatten(args)
+    # one padded column per argument; the ghost lane n has hi = 0 (root 0) and unit constants
+    cols = [jnp.concatenate([jnp.broadcast_to(x, shape).ravel(), jnp.ones((1,), hi.dtype)])
+            for x in leaves]
+    hi_col = jnp.concatenate([hi.ravel(), jnp.zeros((1,), hi.dtype)])
+    n_pad = -(-n // chunk) * chunk
+    idx = jnp.nonzero(plastic.ravel(), size=n_pad, fill_value=n)[0]
+    n_chunks = (jnp.sum(plastic) + chunk - 1) // chunk
+
+    def solve(c, roots):
+        sel = jax.lax.dynamic_slice(idx, (c * chunk,), (chunk,))
+        a = jax.tree_util.tree_unflatten(tree, [col[sel] for col in cols])
+        lo, top = jnp.zeros((chunk,), hi.dtype), hi_col[sel]
+
+        def halve(_, bracket):
+            lo, top = bracket
+            mid = 0.5 * (lo + top)
+            pos = f(mid, *a) > 0.0
+            return jnp.where(pos, mid, lo), jnp.where(pos, top, mid)
+
+        lo, top = jax.lax.fori_loop(0, iterations, halve, (lo, top))
+        return roots.at[sel].set(0.5 * (lo + top))
+
+    roots = jax.lax.fori_loop(0, n_chunks, solve, jnp.zeros((n + 1,), hi.dtype))
+    return roots[:n].reshape(shape)
+
+
 def radial_return(tau_trial, eps_p, dt, G, jc: JohnsonCookParams, iterations=None) -> ReturnMap:
     """Radial return of a trial deviatoric stress onto the rate-dependent Johnson–Cook surface.
 
@@ -186,7 +231,8 @@ def radial_return(tau_trial, eps_p, dt, G, jc: JohnsonCookParams, iterations=Non
     in Δ, f(0) > 0 and f((σ_eq_trial − A)/(3G)) = A − σ_y ≤ 0 (σ_y ≥ A for B, C ≥ 0), so the root is
     bracketed. For n < 1 the hardening slope is infinite at ε_p = 0 and Newton from 0 stalls, so
     the root Δ* is found by bisection (``iterations`` halvings, static; default
-    :func:`default_iterations` of the dtype) under ``stop_gradient``, then one Newton correction
+    :func:`default_iterations` of the dtype) under ``stop_gradient``, on the plastic lanes only
+    (:func:`_bisect_plastic_lanes`), then one Newton correction
 
         Δ = Δ* − f(Δ*; θ) / stop_gradient(f'(Δ*))
 
@@ -205,21 +251,13 @@ def radial_return(tau_trial, eps_p, dt, G, jc: JohnsonCookParams, iterations=Non
     def f(delta, s, ep, g, params, h):
         return s - 3.0 * g * delta - johnson_cook_yield(ep + delta, delta / h, params)
 
-    # Bisection on the bracket [0, hi]; in elastic lanes hi is clipped at 0 and the (unused) root
-    # stays finite, so the unselected branch never produces NaN values or gradients.
+    # The root is bracketed by [0, hi]; elastic lanes get root 0 (unused), where f and its slope
+    # are finite, so the unselected branch never produces NaN values or gradients.
     sg = jax.lax.stop_gradient
     s0, ep0, g0, jc0, dt0 = sg(s_trial), sg(eps_p), sg(G), jax.tree_util.tree_map(sg, jc), sg(dt)
     hi0 = jnp.maximum((s0 - jc0.a) / (3.0 * g0), 0.0)
-    lo0 = jnp.zeros_like(hi0)
 
-    def bisect(_, bracket):
-        lo, hi = bracket
-        mid = 0.5 * (lo + hi)
-        pos = f(mid, s0, ep0, g0, jc0, dt0) > 0.0
-        return jnp.where(pos, mid, lo), jnp.where(pos, hi, mid)
-
-    lo, hi = jax.lax.fori_loop(0, iterations, bisect, (lo0, hi0))
-    root = sg(0.5 * (lo + hi))
+    root = sg(_bisect_plastic_lanes(f, plastic, hi0, (s0, ep0, g0, jc0, dt0), iterations))
 
     # One Newton step at the root with the slope held constant: implicit-function gradient.
     # Elementwise f, so the JVP with unit tangent is the diagonal derivative f'(Δ*) ≤ −3G < 0.

@@ -318,6 +318,44 @@ def test_radial_return_batched_and_float32():
     np.testing.assert_allclose(np.asarray(out32.eps_p), np.asarray(batched.eps_p), rtol=1e-5, atol=1e-9)
 
 
+def test_radial_return_over_several_bisection_chunks_matches_brentq():
+    """The bisection runs on the plastic lanes only, gathered in chunks of solid.BISECTION_CHUNK:
+    with 700 lanes of which ~600 plastic (3 chunks) every lane's Δε_p equals the root of its
+    consistency condition found by scipy's brentq (to 1e-10 relative; the remainder is the root
+    finder's tolerance), elastic lanes return Δε_p = 0, and under vmap two particle sets with
+    different plastic counts (1 and 3 chunks) each equal their own unbatched call."""
+    rng = np.random.default_rng(11)
+    n = 700
+    ep = np.where(rng.uniform(size=n) < 0.3, 0.0, rng.uniform(0.0, 0.8, n))
+    d = rng.normal(size=(n, 4))
+    d[:, 3] = -d[:, 0] - d[:, 1]
+    d /= np.asarray(solid.von_mises(jnp.asarray(d)))[:, None]
+    sy = A + B * ep ** N
+    over = np.where(rng.uniform(size=n) < 0.85, 1.0 + 10 ** rng.uniform(-5, 0, n), rng.uniform(0.0, 0.99, n))
+    t = d * (sy * over)[:, None]
+    dt = 2e-9
+    out = jax.jit(lambda a, b: solid.radial_return(a, b, dt, G_CU, jc()))(jnp.asarray(t), jnp.asarray(ep))
+    dep = np.asarray(out.delta_eps_p)
+    plastic = over > 1.0
+    assert plastic.sum() > 2 * solid.BISECTION_CHUNK
+    assert np.all(dep[~plastic] == 0.0) and np.all(dep[plastic] > 0.0)
+
+    def f(x, s, e):
+        rate = max(x / dt / REF, 1.0)
+        return s - 3.0 * G_CU * x - (A + B * (e + x) ** N) * (1.0 + C * np.log(rate))
+
+    for i in np.nonzero(plastic)[0][::7]:
+        s_eq = sy[i] * over[i]
+        root = brentq(f, 0.0, (s_eq - A) / (3 * G_CU), args=(s_eq, ep[i]), xtol=1e-300, rtol=1e-15)
+        assert dep[i] == pytest.approx(root, rel=1e-10)
+    few = np.where((np.arange(n) < 100)[:, None], t, 0.0 * t)  # at most 100 plastic lanes: one chunk
+    both = jax.vmap(lambda a, b: solid.radial_return(a, b, dt, G_CU, jc()))(
+        jnp.asarray(np.stack([few, t])), jnp.asarray(np.stack([ep, ep])))
+    for k, tk in enumerate((few, t)):
+        one = solid.radial_return(jnp.asarray(tk), jnp.asarray(ep), dt, G_CU, jc())
+        np.testing.assert_allclose(np.asarray(both.delta_eps_p[k]), np.asarray(one.delta_eps_p), rtol=1e-13, atol=0)
+
+
 # ---- artificial stress --------------------------------------------------------------------------
 
 EPS_AS, RHO = 0.3, 1000.0
