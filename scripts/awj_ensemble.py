@@ -3,7 +3,10 @@ across the jet vmapped in one compiled rollout (member axis sharded over the vis
 impact speed, crater depth and peak plastic strain against the offset, the batched wall time
 against the members one after another, and the largest difference of a member from its own
 single run (driver.run). One JSON object per line: one per member, then "awj_ensemble_vs_single",
-then "awj_ensemble_timing".
+then "awj_ensemble_timing". The batch rebuilds every member's lists when any member needs it, so
+its summation order differs from a single run's; over a long float32 jet that rounding grows
+(the contact is chaotic), so the vs-single record also gives the largest absolute difference of
+each impact metric (contact time and speed, crater depth, peak ε_p) beside the state's.
 
     python scripts/awj_ensemble.py [--size tiny|ci|full] [--members 8] [--t-end 0.9e-6] [--frames 18]
                                    [--dtype float32] [--span 0.8] [--repeats 1] [--devices 1]
@@ -79,12 +82,17 @@ def main(argv=None):
     # the members alone (driver.run from the same prepared state and lists) against the batch
     worst, worst_key = 0.0, ""
     rebuilds_single = []
+    metric_diff = {}  # the impact metrics of each member against its single run: largest |difference|
     for i in range(a.members):
         # (of the batch's final config, in which no member ran dry: the single runs do not grow)
         single = driver.run(cfg, params, ensemble.member(batch, i), nbrs=ensemble.member(nbrs, i),
                             frames_per_chunk=n_frames, progress=False, make_save=make_save, **kw)
         rebuilds_single.append(int(single.nbrs.sph.rebuilds))
         out = ensemble.member(res.state, i)
+        mb = awj_study.member_metrics(cfg, states[i], out, ensemble.member(res.frames, i))
+        ms = awj_study.member_metrics(cfg, states[i], single.state, single.frames)
+        for key in ("contact_time_us", "contact_speed_m_per_s", "crater_depth_um", "max_plastic_strain"):
+            metric_diff[key] = max(metric_diff.get(key, 0.0), abs(mb[key] - ms[key]))
         for key in ("position", "velocity", "density"):
             x, y = (np.asarray(v, np.float64) for v in (getattr(out, key), getattr(single.state, key)))
             d = float(np.max(np.abs(x - y)) / np.max(np.abs(y)))
@@ -97,7 +105,8 @@ def main(argv=None):
                 worst, worst_key = d, f"frames.{key}"
     refills = int(np.sum(np.diff(np.asarray(res.frames["pool_buffer"][0])) > 0))
     print(json.dumps(dict(case="awj_ensemble_vs_single", size=a.size, dtype=a.dtype, members=a.members,
-                          max_rel_diff=worst, where=worst_key, capacities=list(caps), recomputed=res.recomputed,
+                          max_rel_diff=worst, where=worst_key, max_abs_metric_diff=metric_diff,
+                          capacities=list(caps), recomputed=res.recomputed,
                           grown_pools=res.grown_pools,
                           rebuilds_batched=np.asarray(res.nbrs.sph.rebuilds).tolist(),
                           rebuilds_single=rebuilds_single, refill_frames=refills,

@@ -4,7 +4,9 @@
 The abrasive's own crater, without the water: abrasive_impact (the paper's 0.24 mm steel abrasive
 at 170 m/s, its speed at contact in the jet, on the paper's OFHC copper at dx = 0.06 mm), 4 µs,
 float32, one compiled rollout; each variant changes one traced parameter of the base case: eq. 23's
-penetration index χ, the copper's artificial viscosity α = β, the tangential cap μ. One JSON line
+penetration index χ, the copper's artificial viscosity α = β, the tangential cap μ; one more
+compiles the copper's AV as Monaghan's plain Π at α = β = 1 (``av_reconstruction=False``, the
+attribution variant of ``awj_impact.plastic_strain_attribution``). One JSON line
 per variant (case, particles, steps, wall seconds, max ε_p, crater depth, the energy balance with
 the AV heat, and the AV heat's share of the abrasive's lost energy).
 
@@ -37,7 +39,10 @@ def main(argv=None) -> int:
     variants += [(f"alpha=beta={a}", params._replace(solid=with_value(params.solid, alpha=a, beta=a)))
                  for a in (0.1, 1.0)]
     variants += [("mu=0", params._replace(dem=with_value(params.dem, friction=0.0)))]
-    for label, p in variants:
+    runs = [(label, cfg, p, state, save) for label, p in variants]
+    plain = ai.build(dx=args.dx, alpha=1.0, beta=1.0, av_reconstruction=False)
+    runs.append(("alpha=beta=1, plain Monaghan (av_reconstruction=False)", *plain, ai.make_save(plain[0])))
+    for label, cfg, p, state, save in runs:
         t0 = time.perf_counter()
         res = driver.run(cfg, p, state, n_frames=n_frames, steps_per_frame=spf, save_fn=save, progress=False)
         m = ai.impact_metrics(cfg, p, state, res.frames)

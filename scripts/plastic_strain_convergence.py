@@ -42,7 +42,8 @@ def run(dx: float, t_end: float, **overrides) -> dict:
                t_end_us=t_end * 1e6, max_plastic_strain=float(eps[i]),
                max_at_depth_over_dx=float((cfg.extra("y_top") - pos[i, 1]) / dx),
                max_at_x_over_dx=float((pos[i, 0] - float(np.asarray(state.dem.position)[0, 0])) / dx),
-               crater_depth_um=m["crater_depth"] * 1e6, plastic_work_J_per_m=m["plastic_work_end"])
+               crater_depth_um=m["crater_depth"] * 1e6, plastic_work_J_per_m=m["plastic_work_end"],
+               av_heat_over_abrasive_loss=m["av_heat_end"] / m["lost_end"])
     for f in (1.0, 2.0):
         avg = diagnostics.solid_field_at_length(cfg, res.state, eps, f * PAPER_H)
         rec[f"max_plastic_strain_at_{f:g}_paper_h"] = float(np.nanmax(avg))

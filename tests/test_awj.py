@@ -127,3 +127,35 @@ def test_plastic_strain_zones_split_at_the_abrasive():
     # a zone radius that is no radius is refused, naming the field
     with pytest.raises(ValueError, match="reach = 0.0: must be a finite number > 0"):
         A.plastic_strain_zones(cfg, frames, state, reach=0.0)
+
+
+def test_plastic_strain_attribution_reruns_the_run_with_one_choice_changed(monkeypatch):
+    """plastic_strain_attribution re-runs validate's own case (run_case at the run's size and dtype)
+    with only the copper's AV changed to Monaghan's α = β = 1 and refuses a variant that differs from
+    the run in anything else; ``explains`` holds only when the run is outside 30 % of the paper's 0.13
+    and the variant inside. The rerun itself is replaced by a recorder here (its measured values,
+    ~1.5 min at the CI size, are in validate's record and the README)."""
+    from jaxsph.scenes import awj_impact as A
+
+    assert A.explains(0.174, 0.1375) and not A.explains(0.16, 0.1325) and not A.explains(0.239, 0.2)
+    assert not A.explains(0.239, 0.08)  # a variant that overshoots below 0.091 explains nothing
+    small = dict(abrasive="dem", release_height=0.5e-3, **SMALL)
+    cfg, params, _ = scenes.build("awj_impact", **small)
+    calls = []
+
+    def rerun(kind, size, dtype, t_end=None, **choice):
+        calls.append((kind, size, dtype, t_end, choice))
+        return (*scenes.build("awj_impact", **small, **choice), None)
+
+    monkeypatch.setattr(A, "run_case", rerun)
+    # past both checks (the variant is the run with the AV changed) to reading the (absent) result
+    with pytest.raises(AttributeError, match="'NoneType' object has no attribute 'cfg'"):
+        A.plastic_strain_attribution(cfg, params, size="ci")
+    assert calls[0][:4] == ("dem", "ci", cfg.dtype, 120e-6) and calls[0][4] == A.MONAGHAN_AV
+    # a run whose eq. 23 differs from what run_case rebuilds (μ = 0.1): refused, not misattributed
+    cfg2, params2, _ = scenes.build("awj_impact", **small, friction=0.1)
+    with pytest.raises(ValueError, match="params differ from the run's in more than the copper's"):
+        A.plastic_strain_attribution(cfg2, params2, size="ci")
+    cfg3, params3, _ = scenes.build("awj_impact", **small, artificial_stress=True)
+    with pytest.raises(ValueError, match="config differs from the run's in more than the copper's AV"):
+        A.plastic_strain_attribution(cfg3, params3, size="ci")
