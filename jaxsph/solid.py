@@ -185,17 +185,22 @@ def _bisect_plastic_lanes(f, plastic, hi, args, iterations, chunk=BISECTION_CHUN
     need the root, and in the jet those are a few per cent of them. The plastic lanes are gathered
     in chunks of ``chunk`` (as many chunks as the step has plastic lanes, a dynamic trip count),
     bisected and scattered back: the same halvings on the same numbers as bisecting every lane,
-    for a few per cent of the work. (Not always the same bits: XLA fuses the gathered chunk
-    differently, so f's last bit and with it a halving can differ; after radial_return's Newton
-    correction Δ agrees to 3e-6 relative in float32, f's own rounding, and 1e-14 in float64. The
-    return map of 5 360 copper rows with 2 % of them plastic: 1.35 → 0.4 ms float32, 6 → 0.8 ms
-    float64, on this 2-core CPU; with every lane plastic 1.5 → 2 ms.) ``plastic``, ``hi``: [...]; ``args``: arrays broadcastable to [...] or pytrees of
-    them (f's other arguments, e.g. the Johnson–Cook constants)."""
+    for a few per cent of the work. Scalar arguments (the jet's G, Δt, Johnson–Cook constants) are
+    not gathered; with them the result is the same bits as bisecting every lane (5 360-lane samples,
+    float32 and float64). Per-lane arguments are gathered, and XLA may then round f's last bit
+    differently (gathering the scalars too gave Δ within 3e-6 relative in float32, 1e-14 in
+    float64). The return map of 5 360 copper rows with 2 % of them plastic: 1.25 → 0.33 ms
+    float32, 6.3 → 0.9 ms float64, on this 2-core CPU; with every lane plastic 1.45 → 1.65 ms.)
+
+    ``plastic``, ``hi``: [...]; ``args``: arrays broadcastable to [...] or pytrees of them (f's other
+    arguments, e.g. the Johnson–Cook constants); scalars pass to f as they are, per-lane arrays are
+    gathered."""
     shape, n = hi.shape, hi.size
     leaves, tree = jax.tree_util.tree_flatten(args)
-    # one padded column per argument; the ghost lane n has hi = 0 (root 0) and unit constants
-    cols = [jnp.concatenate([jnp.broadcast_to(x, shape).ravel(), jnp.ones((1,), hi.dtype)])
-            for x in leaves]
+    # one padded column per per-lane argument (None: a scalar, not gathered); the ghost lane n has
+    # hi = 0 (root 0) and unit constants
+    cols = [None if jnp.ndim(x) == 0 else
+            jnp.concatenate([jnp.broadcast_to(x, shape).ravel(), jnp.ones((1,), hi.dtype)]) for x in leaves]
     hi_col = jnp.concatenate([hi.ravel(), jnp.zeros((1,), hi.dtype)])
     n_pad = -(-n // chunk) * chunk
     idx = jnp.nonzero(plastic.ravel(), size=n_pad, fill_value=n)[0]
@@ -203,7 +208,7 @@ def _bisect_plastic_lanes(f, plastic, hi, args, iterations, chunk=BISECTION_CHUN
 
     def solve(c, roots):
         sel = jax.lax.dynamic_slice(idx, (c * chunk,), (chunk,))
-        a = jax.tree_util.tree_unflatten(tree, [col[sel] for col in cols])
+        a = jax.tree_util.tree_unflatten(tree, [x if col is None else col[sel] for x, col in zip(leaves, cols)])
         lo, top = jnp.zeros((chunk,), hi.dtype), hi_col[sel]
 
         def halve(_, bracket):

@@ -41,7 +41,6 @@ from __future__ import annotations
 import dataclasses
 import math
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -450,13 +449,15 @@ PAPER_MAX_PLASTIC_STRAIN = 0.13  # the paper, Fig. 8: "maximum plastic strain is
 MONAGHAN_AV = dict(alpha=1.0, beta=1.0, av_reconstruction=False)
 
 
+def off_paper_plastic_strain(value) -> float:
+    """|value / 0.13 − 1|: a maximum plastic strain's relative distance from the paper's."""
+    return abs(value / PAPER_MAX_PLASTIC_STRAIN - 1.0)
+
+
 def explains(run_max, variant_max, tolerance=0.30) -> bool:
     """True when a variant's maximum plastic strain is within ``tolerance`` of the paper's 0.13 and
     the run's own choice is not: the choice varied accounts for the difference."""
-    def off(v):
-        return abs(v / PAPER_MAX_PLASTIC_STRAIN - 1.0)
-
-    return bool(off(run_max) > tolerance and off(variant_max) <= tolerance)
+    return bool(off_paper_plastic_strain(run_max) > tolerance and off_paper_plastic_strain(variant_max) <= tolerance)
 
 
 def plastic_strain_attribution(cfg, params, size="ci", t_end=120e-6) -> dict:
@@ -478,13 +479,14 @@ def plastic_strain_attribution(cfg, params, size="ci", t_end=120e-6) -> dict:
     if dataclasses.replace(c, n_fluid=cfg.n_fluid) != dataclasses.replace(expect, n_fluid=cfg.n_fluid):
         raise ValueError("plastic_strain_attribution: the variant's config differs from the run's in more than the "
                          "copper's AV (pass the cfg, params of run_case at this size)")
-    want = params._replace(solid=base_solid._replace(alpha=base_solid.alpha * 0 + MONAGHAN_AV["alpha"],
-                                                     beta=base_solid.beta * 0 + MONAGHAN_AV["beta"]))
-    same = [np.array_equal(np.asarray(x), np.asarray(y)) for x, y in
-            zip(jax.tree_util.tree_leaves(p), jax.tree_util.tree_leaves(want))]
-    if not all(same):
+    want = P.to_numpy(P.replace(P.replace(params, "solid.alpha", MONAGHAN_AV["alpha"]), "solid.beta",
+                                MONAGHAN_AV["beta"]))
+    got = P.to_numpy(p)
+    differ = sorted(k for k in set(want) | set(got) if k not in want or k not in got
+                    or not np.array_equal(want[k], got[k]))
+    if differ:
         raise ValueError("plastic_strain_attribution: the variant's params differ from the run's in more than the "
-                         "copper's α, β")
+                         f"copper's α, β: {differ}")
     grown = res.cfg
     start = boundaries.grow_pool(c, p, state0, grown.n_fluid)[1]
     f = res.frames
@@ -605,11 +607,11 @@ def validate(size="ci", dtype="float32"):
         # moves it: outside the tolerance the row passes only if the same run with the copper's AV
         # changed (plastic_strain_attribution) comes within it (explains)
         eps_max = summary[kind]["eps"]
-        within = abs(eps_max / PAPER_MAX_PLASTIC_STRAIN - 1.0) <= 0.30
+        within = off_paper_plastic_strain(eps_max) <= 0.30
         why = {}
         if not within:
-            why = plastic_strain_attribution(cfg, params, size)
-            why = dict(attribution=dict(why, explains=explains(eps_max, why["max_plastic_strain"])))
+            variant = plastic_strain_attribution(cfg, params, size)
+            why = dict(attribution=dict(variant, explains=explains(eps_max, variant["max_plastic_strain"])))
         out.append(metric(case, "max_plastic_strain_at_120us", eps_max, PAPER_MAX_PLASTIC_STRAIN, 0.30, **common,
                           passed=bool(within or why["attribution"]["explains"]),
                           judged_by="tolerance" if within else "attribution", **why,
