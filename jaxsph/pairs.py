@@ -361,10 +361,12 @@ class PairPass:
                 neighbours, ``neighbors.wall_capacity``); None: all K
     block:      rows per lax.map block (None: :data:`PAIR_BLOCK`)
     group:      read the rows' neighbours from the phase-group sub-list of this name
-                (``SphNeighbors.groups``, ``neighbors.pair_groups``: exactly the rows' neighbours
-                of the group's phases, [R, K_g], row 0 the pass's first row) instead of the main
-                list; the group's rows must be the pass's rows and its neighbour phases cover the
-                pass's (the m_b select stays, one select). None: the main list, all K slots.
+                (``SphNeighbors.groups``, ``neighbors.pair_groups``: the M_g rows with any
+                neighbour of the group's phases and exactly those neighbours, [M_g, K_g]) instead
+                of the main list; the group's rows must be the pass's rows and its neighbour phases
+                cover the pass's (the m_b select stays, one select). The pass computes those rows
+                only; the others' outputs are 0, so ``finish`` must map zero sums to zeros (as the
+                sums of a row without such neighbours are). None: the main list, all K slots.
     """
 
     name: str
@@ -380,12 +382,13 @@ class PairPass:
 
 
 def pass_list(cfg, pp: PairPass, nbrs):
-    """``(list, rows)``: the neighbour list the pass ``pp`` reads and the (start, stop) of its rows
-    in it. ``nbrs``: the SPH–SPH list (``neighbors.SphNeighbors``) or, for a pass without a group,
-    its ``idx`` array."""
+    """``(list, rows, row_ids)``: the neighbour list the pass ``pp`` reads, the (start, stop) of its
+    rows in it, and for a group pass the group's row ids [M_g] (relative to the pass's first row,
+    padded with R), else None. ``nbrs``: the SPH–SPH list (``neighbors.SphNeighbors``) or, for a
+    pass without a group, its ``idx`` array."""
     start, stop = phase_rows(cfg, pp.rows)
     if pp.group is None:
-        return getattr(nbrs, "idx", nbrs), (start, stop)
+        return getattr(nbrs, "idx", nbrs), (start, stop), None
     groups = getattr(nbrs, "groups", None)
     if not groups or pp.group not in groups:
         raise ValueError(f"pair pass {pp.name}: no neighbour group {pp.group!r} in this list "
@@ -397,7 +400,8 @@ def pass_list(cfg, pp: PairPass, nbrs):
     if cfg.phase_range(*g_rows) != (start, stop) or missing:
         raise ValueError(f"pair pass {pp.name} (rows {pp.rows}, neighbours {pp.neighbours}): group {pp.group!r} "
                          f"has rows {g_rows} and neighbours {g_phases}")
-    return groups[pp.group], (0, stop - start)
+    g = groups[pp.group]
+    return g.idx, (0, g.idx.shape[0]), g.rows
 
 
 def run_pass(cfg, kernel, pp: PairPass, columns: Columns, row_values: dict, nbrs):
@@ -407,10 +411,15 @@ def run_pass(cfg, kernel, pp: PairPass, columns: Columns, row_values: dict, nbrs
     (position and velocity are taken from ``columns``). ``nbrs``: the SPH–SPH list
     (``neighbors.SphNeighbors``; needed for a pass with a ``group``) or its ``idx`` [N, K]."""
     start, stop = phase_rows(cfg, pp.rows)
-    idx, list_rows = pass_list(cfg, pp, nbrs)
+    idx, list_rows, row_ids = pass_list(cfg, pp, nbrs)
     names = ("position",) + (("velocity",) if pp.row_velocity else ()) + tuple(pp.row_fields)
     base = {"position": columns.position[start:stop], "velocity": columns.velocity[start:stop]}
     args = tuple(base[k] if k in base else row_values[k] for k in names)
+    if row_ids is not None:
+        # the group's rows only; a padding id (R) reads the last row, whose neighbours there are
+        # all the ghost (zero sums), and its outputs are dropped below
+        safe = jnp.minimum(row_ids, stop - start - 1)
+        args = tuple(jnp.take(x, safe, axis=0, mode="clip") for x in args)
     h = cfg.h
 
     def block_fn(block_args, idx_rows):
@@ -420,4 +429,8 @@ def run_pass(cfg, kernel, pp: PairPass, columns: Columns, row_values: dict, nbrs
         return tuple(sums) if pp.finish is None else tuple(pp.finish(rows, sums))
 
     with jax.named_scope(pp.name):
-        return map_rows(block_fn, args, idx, pp.block, rows=list_rows, width=pp.width)
+        out = map_rows(block_fn, args, idx, pp.block, rows=list_rows, width=pp.width)
+        if row_ids is None:
+            return out
+        r = stop - start
+        return tuple(jnp.zeros((r,) + o.shape[1:], o.dtype).at[row_ids].set(o, mode="drop") for o in out)

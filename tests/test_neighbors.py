@@ -56,7 +56,14 @@ def brute_point_pairs(points, pos, radius):
 
 
 def list_pairs(idx, pad):
-    """(row, neighbour) pairs of a Dense list, padding excluded; also checks rows hold no duplicates."""
+    """(row, neighbour) pairs of a Dense list, padding excluded; also checks rows hold no duplicates.
+    A phase-group sub-list (``groups.GroupList``) counts its rows by their ids."""
+    if hasattr(idx, "rows"):
+        row_ids, idx = np.asarray(idx.rows), np.asarray(idx.idx)
+        r_g = row_ids.max() if (row_ids == row_ids.max()).sum() > 1 else None  # the padding id, if padded
+        assert list(row_ids[row_ids != r_g]) == sorted(set(row_ids[row_ids != r_g].tolist())), "rows not ascending"
+        assert (idx[row_ids == r_g] == pad).all() if r_g is not None else True, "a padding row holds pairs"
+        return {(int(row_ids[i]), j) for i, j in list_pairs(idx, pad)}
     idx = np.asarray(idx)
     rows, cols = np.nonzero(idx != pad)
     pairs = list(zip(rows.tolist(), idx[rows, cols].tolist()))
@@ -567,32 +574,44 @@ def test_group_sub_lists_hold_exactly_the_group_pairs(builder):
     s0, s1 = cfg.solid_range
     moved[f0:f1] += rng.uniform(-0.3, 0.3, (f1 - f0, 2)) * cfg.dx
     moved[s0:s1] += rng.uniform(-0.1, 0.1, (s1 - s0, 2)) * cfg.dx
-    nbrs = neighbors.allocate(cfg, state).sph
-    k = nbrs.idx.shape[1]
-    caps = neighbors.capacities(neighbors.SceneNeighbors(nbrs, None, None))
-    assert len(caps) == 4 and all(c < k for c in caps[2:])
+    default = neighbors.allocate(cfg, state).sph
+    k = default.idx.shape[1]
+    caps = neighbors.capacities(neighbors.SceneNeighbors(default, None, None))
+    names = neighbors.group_names(cfg)
+    assert len(caps) == 2 + 2 * len(names) and all(c < k for c in caps[2:2 + len(names)])
+    # this slab is small enough for the default M_g (the surface bound) to be every row; a list with
+    # M_g a little above the rows that touch in either configuration exercises the row compaction
+    need_rows = {g: max(len({i for i, _ in brute_group_pairs(p, cfg, g)}) for p in (pos, moved)) for g in names}
+    assert all(default.groups[g].rows.shape[0] >= need_rows[g] for g in names)
+    nbrs = neighbors.allocate_sph(cfg, state.position, k, cell_capacity=default.cells.cell_capacity,
+                                  group_rows={g: need_rows[g] + 3 for g in names})
     rebuilt = _jit_update(cfg)(jnp.asarray(moved), nbrs._replace(reference=nbrs.reference + 1.0))
     assert int(rebuilt.rebuilds) == 1
     for lst, p in ((nbrs, pos), (rebuilt, moved)):
         assert not bool(neighbors.overflowed(lst))
         main = np.asarray(lst.idx)
         for name, _, _ in neighbors.pair_groups(cfg):
-            sub = np.asarray(lst.groups[name])
+            g = lst.groups[name]
+            rows, sub = np.asarray(g.rows), np.asarray(g.idx)
             a, b = neighbors.group_rows(cfg, name)
-            assert sub.shape[0] == b - a
-            assert list_pairs(sub, n) == brute_group_pairs(p, cfg, name)
             want = brute_group_pairs(p, cfg, name)
             assert want  # the interface exists
-            for i in range(b - a):  # slot order: the main row's entries of those phases, in order
-                got = sub[i][sub[i] < n]
+            assert list_pairs(g, n) == want
+            # the rows: exactly those with a group neighbour, ascending, then padding R_g; fewer than R_g
+            touching = sorted({i for i, _ in want})
+            assert list(rows[:len(touching)]) == touching and (rows[len(touching):] == b - a).all()
+            assert len(rows) < b - a
+            for slot, i in enumerate(touching):  # slot order: the main row's entries of those phases, in order
+                got = sub[slot][sub[slot] < n]
                 assert list(got) == [j for j in main[a + i] if (i, j) in want]
 
 
 def test_group_overflow_is_decoded_and_recovered():
-    """A sub-list allocated too small for a moved state overflows with SPH_GROUP_ROWS alone (K
-    suffices); describe_overflow names the group, the need and K_g; reallocate grows that K_g only
-    (K and the cell capacity stay) and the new sub-lists hold every group pair. allocate_at
-    round-trips the capacities (ensembles, checkpoints)."""
+    """A sub-list allocated too small for a moved state (too few slots K_g, or too few rows M_g)
+    overflows with SPH_GROUP_ROWS alone (K suffices); describe_overflow names the group, the need
+    and the capacity; reallocate grows that capacity only (K and the cell capacity stay) and the
+    new sub-lists hold every group pair. allocate_at round-trips the capacities (ensembles,
+    checkpoints)."""
     cfg, _, state = _slab()
     n = cfg.n_sph
     pos = np.asarray(state.position)
@@ -606,20 +625,35 @@ def test_group_overflow_is_decoded_and_recovered():
     need = max(np.bincount([i for i, _ in brute_group_pairs(pressed, cfg, "fluid_solid")]))
     small = neighbors.allocate_sph(cfg, jnp.asarray(pos), k, cell_capacity=cells,
                                    group_capacity={"fluid_solid": need - 1})
-    assert small.groups["fluid_solid"].shape[1] < need
+    assert small.groups["fluid_solid"].idx.shape[1] < need
     over = _jit_update(cfg)(jnp.asarray(pressed), small._replace(reference=small.reference + 1.0))
     assert int(over.overflow) == neighbors.SPH_GROUP_ROWS
-    k_g = small.groups["fluid_solid"].shape[1]
+    k_g = small.groups["fluid_solid"].idx.shape[1]
     msg = neighbors.describe_overflow(cfg, over)
     assert (f"SPH–SPH list: a row of group fluid_solid (fluid rows) needs {need} solid+support neighbours, "
             f"capacity K_g = {k_g}") == msg
     fresh = neighbors.reallocate_sph(cfg, over, jnp.asarray(pressed), [pos, pressed])
     assert not bool(neighbors.overflowed(fresh))
     assert fresh.idx.shape[1] == k and fresh.cells.cell_capacity == cells
-    assert fresh.groups["fluid_solid"].shape[1] >= need
-    assert fresh.groups["solid_fluid"].shape == small.groups["solid_fluid"].shape
+    assert fresh.groups["fluid_solid"].idx.shape[1] >= need
+    assert fresh.groups["solid_fluid"].idx.shape == small.groups["solid_fluid"].idx.shape
     for name in caps:
         assert list_pairs(fresh.groups[name], n) == brute_group_pairs(pressed, cfg, name)
+    # M_g: too few rows for the solid rows that touch the pressed fluid -> the same bit, named
+    # as a row capacity, and the reallocation grows M_g of that group only
+    rows_need = len({i for i, _ in brute_group_pairs(pressed, cfg, "solid_fluid")})
+    few = neighbors.allocate_sph(cfg, jnp.asarray(pos), k, cell_capacity=cells, group_rows={"solid_fluid": rows_need - 1})
+    assert few.groups["solid_fluid"].rows.shape[0] == rows_need - 1
+    over = _jit_update(cfg)(jnp.asarray(pressed), few._replace(reference=few.reference + 1.0))
+    assert int(over.overflow) == neighbors.SPH_GROUP_ROWS
+    assert neighbors.describe_overflow(cfg, over) == (
+        f"SPH–SPH list: group solid_fluid needs {rows_need} solid+support rows with fluid neighbours, "
+        f"row capacity M_g = {rows_need - 1}")
+    grown = neighbors.reallocate_sph(cfg, over, jnp.asarray(pressed), [pos, pressed])
+    assert not bool(neighbors.overflowed(grown))
+    assert grown.groups["solid_fluid"].rows.shape[0] >= rows_need
+    assert grown.groups["fluid_solid"].rows.shape == few.groups["fluid_solid"].rows.shape
+    assert list_pairs(grown.groups["solid_fluid"], n) == brute_group_pairs(pressed, cfg, "solid_fluid")
     scene = neighbors.SceneNeighbors(fresh, None, None)
     again = neighbors.allocate_at(cfg, state._replace(position=jnp.asarray(pressed)), neighbors.capacities(scene))
     assert neighbors.capacity_key(again) == neighbors.capacity_key(scene)

@@ -118,12 +118,17 @@ def _group_scenes():
 
 def test_a_pass_on_its_group_sub_list_sums_what_the_main_list_does():
     """For every phase group of water on a slab and of a rigid disk in water (fluid_solid,
-    solid_fluid, rigid_fluid): a pass with the group reads [R_g, K_g] < K slots and gives the same
-    Σ m_b (W_ab, v_ab·∇W_ab) as the pass over the main list, to round-off (float64, blocks of 64 with
-    a tail); without the SphNeighbors it names the missing group."""
+    solid_fluid, rigid_fluid): a pass with the group reads [M_g, K_g] slots (K_g < K; M_g < R_g rows
+    at the slab's interface) and gives the same Σ m_b (W_ab, v_ab·∇W_ab) on every row as the pass
+    over the main list (0 on the rows it skips), to round-off (float64, blocks of 64 with a tail);
+    without the SphNeighbors it names the missing group."""
     names = set()
     for cfg, state in _group_scenes():
-        nbrs = neighbors.allocate(cfg, state).sph
+        full = neighbors.allocate(cfg, state).sph
+        # M_g just above the rows that touch (the default covers every row of these small scenes)
+        need = neighbors.groups.group_needs(cfg, full.idx)
+        nbrs = neighbors.allocate_sph(cfg, state.position, full.idx.shape[1], cell_capacity=full.cells.cell_capacity,
+                                      group_rows={g: n_rows + 3 for g, (_, n_rows) in need.items()})
         kernel = get_kernel(cfg.kernel)
         vel = state.velocity + 0.1 * np.sin(np.arange(state.velocity.size)).reshape(state.velocity.shape)
         cols = pairs.Columns(cfg, state.position, vel, state.mass)
@@ -134,8 +139,11 @@ def test_a_pass_on_its_group_sub_list_sums_what_the_main_list_does():
 
         for name, rows, nbr_phases in neighbors.pair_groups(cfg):
             names.add(name)
-            assert nbrs.groups[name].shape[1] < nbrs.idx.shape[1]
+            assert nbrs.groups[name].idx.shape[1] < nbrs.idx.shape[1]
             rows = tuple(p for p in rows if p in cfg.phases)
+            a, b = cfg.phase_range(*rows)
+            if name != "rigid_fluid":
+                assert nbrs.groups[name].rows.shape[0] < b - a, name
             main = pairs.PairPass("main", rows, nbr_phases, terms, block=64)
             sub = pairs.PairPass("sub", rows, nbr_phases, terms, block=64, group=name)
             want = jax.jit(lambda nb, pp=main: pairs.run_pass(cfg, kernel, pp, cols, {}, nb))(nbrs.idx)

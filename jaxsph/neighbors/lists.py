@@ -19,7 +19,7 @@ POINT_ROWS = 1 << 3  # SPH-to-points: a point has more SPH neighbours than Kc
 POINT_CELLS = 1 << 4  # SPH-to-points: a cell of the SPH particles' cell list is full
 DEM_ROWS = 1 << 5  # DEM–DEM: a disk has more neighbours than K
 DEM_CELLS = 1 << 6  # DEM–DEM: a cell of the disks' cell list is full
-SPH_GROUP_ROWS = 1 << 7  # SPH–SPH: a row of a phase-group sub-list has more group neighbours than its K_g
+SPH_GROUP_ROWS = 1 << 7  # SPH–SPH: a phase-group sub-list row has more group neighbours than K_g, or more rows than M_g have any
 
 
 def _flag(condition, bit: int):
@@ -37,10 +37,11 @@ class SphNeighbors(NamedTuple):
     overflow   []     int32 code: SPH_ROWS | SPH_WALL_ROWS | SPH_CELLS | SPH_GROUP_ROWS, the
                       capacities that ran out since allocation (0: none)
     rebuilds   []     int32: how many times the list was rebuilt since allocation
-    groups     dict   name -> [R_g, K_g] int32 phase-group sub-list (:mod:`.groups`): for each group
-                      of ``groups.pair_groups(cfg)``, row i the main list's row start_g + i with
-                      only its neighbours of the group's neighbour phases, in slot order, padded
-                      with N; rebuilt with ``idx``. Empty for scenes without such groups.
+    groups     dict   name -> ``groups.GroupList`` (rows [M_g], idx [M_g, K_g]), the phase-group
+                      sub-list (:mod:`.groups`) of each group of ``groups.pair_groups(cfg)``: the
+                      rows with any neighbour of the group's neighbour phases (row i = main row
+                      start_g + i) and only those neighbours, in slot order, padded with N;
+                      rebuilt with ``idx``. Empty for scenes without such groups.
     """
 
     idx: jnp.ndarray

@@ -12,7 +12,7 @@ from .capacity import wall_capacity
 from .cells import _self_list_need_at
 from .dem import _dem_search
 from .jax_md_sph import _jax_md_needs
-from .groups import group_capacities, pair_groups
+from .groups import group_capacities, group_row_capacities, pair_groups
 from .lists import (DEM_CELLS, DEM_ROWS, POINT_CELLS, POINT_ROWS, SPH_CELLS, SPH_GROUP_ROWS, SPH_ROWS, SPH_WALL_ROWS,
                     DemNeighbors, PointNeighbors, SceneNeighbors, SphNeighbors)
 from .points import _point_needs
@@ -88,15 +88,23 @@ def describe_overflow(cfg, nbrs, states=None) -> str:
         if code & SPH_WALL_ROWS:
             clauses.append(_clause(SPH_LIST, "a dynamic-wall row", walls, "non-wall neighbours",
                                    "capacity wall_capacity(K)", wall_capacity(k), f" (K = {k})"))
-        if code & SPH_GROUP_ROWS:  # the groups whose need exceeds K_g; all if none does (a build between)
+        if code & SPH_GROUP_ROWS:  # the groups whose need exceeds K_g or M_g; all if none does (a build between)
             gneeds = [group_needs_at(cfg, p) for p in positions]
-            caps = group_capacities(sph)
-            need = {g: max(n.get(g, 0) for n in gneeds) for g in caps}
-            over = [g for g in caps if need[g] > caps[g]] or list(caps)
+            caps, row_caps = group_capacities(sph), group_row_capacities(sph)
+            need = {g: max(n.get(g, (0, 0))[0] for n in gneeds) for g in caps}
+            need_rows = {g: max(n.get(g, (0, 0))[1] for n in gneeds) for g in caps}
+            over_k = [g for g in caps if need[g] > caps[g]]
+            over_m = [g for g in caps if need_rows[g] > row_caps[g]]
+            if not over_k and not over_m:
+                over_k = list(caps)
             for name, rows_g, nbr_phases in pair_groups(cfg):
-                if name in over:
+                if name in over_k:
                     clauses.append(_clause(SPH_LIST, f"a row of group {name} ({'+'.join(rows_g)} rows)", need[name],
                                            f"{'+'.join(nbr_phases)} neighbours", "capacity K_g", caps[name]))
+                if name in over_m:
+                    clauses.append(_clause(SPH_LIST, f"group {name}", need_rows[name],
+                                           f"{'+'.join(rows_g)} rows with {'+'.join(nbr_phases)} neighbours",
+                                           "row capacity M_g", row_caps[name]))
         if code & SPH_CELLS:
             if cfg.sph_search == "jax_md":
                 clauses.append(_clause(SPH_LIST, "a cell", cells, "particle slots", "cell capacity", cell_cap))

@@ -3,7 +3,7 @@ overflow (host), and their capacities."""
 from __future__ import annotations
 
 from .dem import allocate_dem, reallocate_dem, update_dem
-from .groups import group_capacities, group_names
+from .groups import group_capacities, group_names, group_row_capacities
 from .lists import SceneNeighbors, SphNeighbors
 from .points import allocate_points, reallocate_points, update_points
 from .sph import allocate_sph, reallocate_sph, update_sph
@@ -31,12 +31,12 @@ def allocate(cfg, state, capacity: int | None = None) -> SceneNeighbors:
 
 def capacities(nbrs) -> tuple:
     """(K, cell capacity) of each list present, in the order sph, points, dem; the SPH–SPH list's
-    are followed by its phase groups' K_g (in ``groups.pair_groups`` order)."""
+    are followed by its phase groups' K_g, then their M_g (each in ``groups.pair_groups`` order)."""
     if isinstance(nbrs, SceneNeighbors):
         return sum((capacities(x) for x in nbrs if x is not None), ())
     caps = (int(nbrs.idx.shape[-1]), int(nbrs.cells.cell_capacity))
     if isinstance(nbrs, SphNeighbors):
-        caps = caps + tuple(group_capacities(nbrs).values())
+        caps = caps + tuple(group_capacities(nbrs).values()) + tuple(group_row_capacities(nbrs).values())
     return caps
 
 
@@ -51,6 +51,7 @@ def allocate_at(cfg, state, caps: tuple) -> SceneNeighbors:
     def sph_kw():
         kw = caps_kw()
         kw["group_capacity"] = {name: caps.pop(0) for name in group_names(cfg)}
+        kw["group_rows"] = {name: caps.pop(0) for name in group_names(cfg)}
         return kw
 
     sph = allocate_sph(cfg, state.position, **sph_kw()) if cfg.n_sph else None
@@ -80,7 +81,7 @@ def reallocate(cfg, nbrs: SceneNeighbors, state, seen_states) -> SceneNeighbors:
     if sph is not None:
         sph = (reallocate_sph(cfg, sph, state.position, [s.position for s in seen_states]) if bool(sph.overflow)
                else allocate_sph(cfg, state.position, sph.idx.shape[1], cell_capacity=sph.cells.cell_capacity,
-                                 group_capacity=group_capacities(sph)))
+                                 group_capacity=group_capacities(sph), group_rows=group_row_capacities(sph)))
     if pts is not None:
         pts = (reallocate_points(cfg, pts, state.position, _dem_position(state),
                                  [(s.position, _dem_position(s)) for s in seen_states]) if bool(pts.overflow)
@@ -99,5 +100,5 @@ def capacity_key(nbrs) -> tuple:
         return sum((capacity_key(x) for x in nbrs if x is not None), ())
     key = (nbrs.idx.shape, nbrs.cells.cell_capacity)
     if isinstance(nbrs, SphNeighbors) and nbrs.groups:
-        key = key + (tuple((k, v.shape) for k, v in nbrs.groups.items()),)
+        key = key + (tuple((k, v.idx.shape) for k, v in nbrs.groups.items()),)
     return key

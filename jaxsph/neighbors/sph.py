@@ -15,7 +15,8 @@ from .strips import _allocate_sph_strips, _build_sph, _reallocate_sph_strips, _s
 
 
 def allocate_sph(cfg, position, capacity: int | None = None, headroom: float = SPH_HEADROOM,
-                 cell_capacity: int | None = None, group_capacity: dict | None = None) -> SphNeighbors:
+                 cell_capacity: int | None = None, group_capacity: dict | None = None,
+                 group_rows: dict | None = None) -> SphNeighbors:
     """Build the SPH–SPH list on the host.
 
     capacity: K; default ``cfg.nbr_capacity`` or ``ceil(headroom × current occupancy) + 2`` rounded
@@ -23,10 +24,11 @@ def allocate_sph(cfg, position, capacity: int | None = None, headroom: float = S
     (:class:`StripCells`) or particles per cell of jax-md's cell list; default a headroom over the
     current maximum. group_capacity: name -> K_g of the phase-group sub-lists (:mod:`.groups`);
     default the same headroom rule as K over each group's current occupancy; each is raised to
-    the current need. Changing any recompiles the scene."""
+    the current need; group_rows: name -> M_g, the rows each sub-list holds (default
+    :func:`.groups.default_row_capacity`). Changing any recompiles the scene."""
     fn = _allocate_sph_jax_md if cfg.sph_search == "jax_md" else _allocate_sph_strips
     return with_groups(cfg, fn(cfg, jnp.asarray(position), capacity, headroom, cell_capacity), group_capacity,
-                       headroom)
+                       headroom, group_rows)
 
 
 def _all_pairs(cfg, position):
@@ -41,8 +43,8 @@ def _all_pairs(cfg, position):
 
 
 def group_needs_at(cfg, position) -> dict:
-    """name -> the largest group-neighbour count of a row of each phase group at ``position``
-    (host side; empty without groups)."""
+    """name -> (the largest group-neighbour count of a row, the rows with any) of each phase group
+    at ``position`` (host side; empty without groups)."""
     return group_needs(cfg, _all_pairs(cfg, position)) if pair_groups(cfg) else {}
 
 
@@ -50,7 +52,7 @@ def reallocate_sph(cfg, nbrs: SphNeighbors, position, seen_positions, growth: fl
     """After an overflow: a fresh list at ``position`` whose neighbour and cell capacities cover
     every configuration in ``seen_positions`` (e.g. the chunk's start and its overflowed end) with
     ``growth`` headroom, and strictly exceed the capacities that overflowed; a phase group's K_g
-    grows where a configuration seen needs more (:func:`.groups.grown_capacities`)."""
+    and M_g grow where a configuration seen needs more (:func:`.groups.grown_capacities`)."""
     seen_positions = list(seen_positions)
     code = int(np.bitwise_or.reduce(np.asarray(nbrs.overflow, np.int64).ravel(), initial=0))
     if code & ~SPH_GROUP_ROWS:
@@ -61,8 +63,8 @@ def reallocate_sph(cfg, nbrs: SphNeighbors, position, seen_positions, growth: fl
         new = fn(cfg, jnp.asarray(position), nbrs.idx.shape[1], SPH_HEADROOM, nbrs.cells.cell_capacity)
     if not pair_groups(cfg):
         return new
-    caps = grown_capacities(nbrs, [group_needs_at(cfg, p) for p in seen_positions], growth)
-    return with_groups(cfg, new, caps)
+    caps, row_caps = grown_capacities(nbrs, [group_needs_at(cfg, p) for p in seen_positions], growth)
+    return with_groups(cfg, new, caps, row_caps=row_caps)
 
 
 def update_sph(cfg, position, nbrs: SphNeighbors, axis_name=None) -> SphNeighbors:
