@@ -235,17 +235,27 @@ def stage_profile(cfg, params, state, nbrs, calls: int = 20) -> dict:
         """The harness alone: the loop, the positions' update, one scalar out."""
         return s.position[0, 0]
 
+    stages = make_stages(cfg)
+
+    def stage_inputs(p, s, n):
+        """The rates each stage starts from, all in one program (one compile, not one per stage)."""
+        r, inputs = empty_rates(cfg, s), []
+        for _, stage in stages:
+            inputs.append(r)
+            with split_rows():
+                r = stage(p, s, n, r)
+        return inputs
+
     loop = 5 * calls  # calls per timed loop: ~0.2-1 s at the jet's size, above the timer's noise
     harness = _in_loop_ms(empty, params, state, nbrs, empty_rates(cfg, state), calls=loop)
     out = {}
-    rates = empty_rates(cfg, state)
-    for name, stage in make_stages(cfg):
+    inputs = jit_tuned()(stage_inputs)(params, state, nbrs)
+    for (name, stage), rates in zip(stages, inputs):
         def alone(p, s, n, r, stage=stage):
             with split_rows():
                 return stage(p, s, n, r)
 
         out[name] = round(_in_loop_ms(alone, params, state, nbrs, rates, calls=loop) - harness, 4)
-        rates = jit_tuned()(alone)(params, state, nbrs, rates)  # the next stage's input
     return out
 
 
