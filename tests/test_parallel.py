@@ -59,7 +59,7 @@ CHILD = textwrap.dedent("""
     rhs3 = physics.make_rhs(cfg3)
     jaxpr3 = str(jax.make_jaxpr(jax.jit(rhs3))(params3, moved3, nbrs3))
     rates3 = jax.jit(rhs3)(params3, moved3, nbrs3)
-    sub = nbrs3.sph.groups["fluid_solid"][:-1]
+    sub = nbrs3.sph.groups["fluid_solid"].idx[:-1]  # the sub-list's neighbour ids, one row short
     col = jnp.arange(cfg3.n_sph + 1, dtype=jnp.float64)
 
     def odd_fn(args, idx):
