@@ -416,10 +416,9 @@ def run_pass(cfg, kernel, pp: PairPass, columns: Columns, row_values: dict, nbrs
     base = {"position": columns.position[start:stop], "velocity": columns.velocity[start:stop]}
     args = tuple(base[k] if k in base else row_values[k] for k in names)
     if row_ids is not None:
-        # the group's rows only; a padding id (R) reads the last row, whose neighbours there are
-        # all the ghost (zero sums), and its outputs are dropped below
-        safe = jnp.minimum(row_ids, stop - start - 1)
-        args = tuple(jnp.take(x, safe, axis=0, mode="clip") for x in args)
+        # the group's rows only; a padding id (R) is clipped to the last row, whose neighbours there
+        # are all the ghost (zero sums), and its outputs are dropped below
+        args = tuple(jnp.take(x, row_ids, axis=0, mode="clip") for x in args)
     h = cfg.h
 
     def block_fn(block_args, idx_rows):

@@ -79,18 +79,25 @@ class GroupList(NamedTuple):
     idx: jnp.ndarray
 
 
-def _group_list(cfg, group, idx, capacity: int, row_capacity: int):
-    """Sub-list of ``group`` from the main list ``idx`` [N, K]: ``(GroupList [M_g = row_capacity,
-    K_g = capacity], count [R_g])``, count the group-neighbour count of every group row."""
+def _group_mask(cfg, group, idx):
+    """The group rows of the main list ``idx`` [N, K] and which of their slots hold a neighbour of
+    the group's phases: ``(sub [R_g, K], mask [R_g, K])``."""
     _, rows, nbr_phases = group
     a, b = cfg.phase_range(*rows)
-    n, r_g = idx.shape[0], b - a
     sub = idx[a:b]
     mask = jnp.zeros(sub.shape, bool)
     for p in nbr_phases:
         lo, hi = cfg.phase_range(p)
         if hi > lo:
             mask = mask | ((sub >= lo) & (sub < hi))
+    return sub, mask
+
+
+def _group_list(cfg, group, idx, capacity: int, row_capacity: int):
+    """Sub-list of ``group`` from the main list ``idx`` [N, K]: ``(GroupList [M_g = row_capacity,
+    K_g = capacity], count [R_g])``, count the group-neighbour count of every group row."""
+    sub, mask = _group_mask(cfg, group, idx)
+    n, r_g = idx.shape[0], sub.shape[0]
     count = jnp.sum(mask, axis=1, dtype=jnp.int32)
     # the rows with a group neighbour, in order (padding R_g); a padding row reads row R_g - 1 with
     # an all-False mask, so it holds only N
@@ -113,7 +120,7 @@ def _build_groups(cfg, idx, caps: dict):
 @functools.partial(jax.jit, static_argnames=("cfg",))
 def _group_counts(cfg, idx):
     """Each group row's count of group neighbours in ``idx`` (host helper): name -> [R_g]."""
-    return {g[0]: _group_list(cfg, g, idx, 1, 1)[1] for g in pair_groups(cfg)}
+    return {g[0]: jnp.sum(_group_mask(cfg, g, idx)[1], axis=1, dtype=jnp.int32) for g in pair_groups(cfg)}
 
 
 def group_needs(cfg, idx_all) -> dict:
@@ -124,6 +131,14 @@ def group_needs(cfg, idx_all) -> dict:
     for k, v in _group_counts(cfg, idx_all).items():
         out[k] = (int(jnp.max(v)), int(jnp.sum(v > 0))) if v.shape[0] else (0, 0)
     return out
+
+
+def seen_needs_max(names, seen_needs: list) -> tuple:
+    """``(need, need_rows)``: name -> the largest K_g and M_g need over ``seen_needs`` (dicts as
+    :func:`group_needs` returns; 0 where a dict lacks the name)."""
+    need = {k: max([0] + [n.get(k, (0, 0))[0] for n in seen_needs]) for k in names}
+    need_rows = {k: max([0] + [n.get(k, (0, 0))[1] for n in seen_needs]) for k in names}
+    return need, need_rows
 
 
 def group_capacities(nbrs) -> dict:
@@ -153,7 +168,10 @@ def _surface_rows(cfg, position, phases) -> int:
     p = np.asarray(position[a:b], float)
     ext = np.maximum(p.max(axis=0) - p.min(axis=0), cfg.dx)
     dim = p.shape[1]
-    area = 2.0 * ext[1:].sum() + 2.0 * ext[0] if dim == 2 else 2.0 * (ext[0] * ext[1] + ext[1] * ext[2] + ext[0] * ext[2])
+    if dim == 2:  # the box's perimeter
+        area = 2.0 * (ext[0] + ext[1])
+    else:
+        area = 2.0 * (ext[0] * ext[1] + ext[1] * ext[2] + ext[0] * ext[2])
     return int(math.ceil(area / cfg.dx ** (dim - 1) * math.ceil(cfg.cutoff / cfg.dx)))
 
 
@@ -167,8 +185,7 @@ def default_row_capacity(cfg, group, position, need_rows: int) -> int:
     _, rows, nbr_phases = group
     a, b = cfg.phase_range(*rows)
     bound = min(_surface_rows(cfg, position, rows), _surface_rows(cfg, position, nbr_phases))
-    want = _round_up(int(math.ceil(ROW_HEADROOM * max(need_rows, bound))))
-    return max(min(want, b - a), need_rows, 1)
+    return min(_round_up(int(math.ceil(ROW_HEADROOM * max(need_rows, bound)))), b - a)
 
 
 def with_groups(cfg, nbrs, caps: dict | None = None, headroom: float = SPH_HEADROOM, row_caps: dict | None = None):
@@ -221,8 +238,7 @@ def grown_capacities(nbrs, seen_needs: list, growth: float = GROWTH) -> tuple:
     needs more than a capacity (the overflowing build lay between them), every group grows both, so
     a recompute always makes progress."""
     caps, row_caps = group_capacities(nbrs), group_row_capacities(nbrs)
-    need = {k: max([c] + [n.get(k, (0, 0))[0] for n in seen_needs]) for k, c in caps.items()}
-    need_rows = {k: max([c] + [n.get(k, (0, 0))[1] for n in seen_needs]) for k, c in row_caps.items()}
+    need, need_rows = seen_needs_max(caps, seen_needs)
     out = {k: (_round_up(int(math.ceil(growth * need[k]))) if need[k] > c else c) for k, c in caps.items()}
     out_rows = {k: (_round_up(int(math.ceil(ROW_GROWTH * need_rows[k]))) if need_rows[k] > c else c)
                 for k, c in row_caps.items()}

@@ -12,7 +12,7 @@ from .capacity import wall_capacity
 from .cells import _self_list_need_at
 from .dem import _dem_search
 from .jax_md_sph import _jax_md_needs
-from .groups import group_capacities, group_row_capacities, pair_groups
+from .groups import group_capacities, group_row_capacities, pair_groups, seen_needs_max
 from .lists import (DEM_CELLS, DEM_ROWS, POINT_CELLS, POINT_ROWS, SPH_CELLS, SPH_GROUP_ROWS, SPH_ROWS, SPH_WALL_ROWS,
                     DemNeighbors, PointNeighbors, SceneNeighbors, SphNeighbors)
 from .points import _point_needs
@@ -91,8 +91,7 @@ def describe_overflow(cfg, nbrs, states=None) -> str:
         if code & SPH_GROUP_ROWS:  # the groups whose need exceeds K_g or M_g; all if none does (a build between)
             gneeds = [group_needs_at(cfg, p) for p in positions]
             caps, row_caps = group_capacities(sph), group_row_capacities(sph)
-            need = {g: max(n.get(g, (0, 0))[0] for n in gneeds) for g in caps}
-            need_rows = {g: max(n.get(g, (0, 0))[1] for n in gneeds) for g in caps}
+            need, need_rows = seen_needs_max(caps, gneeds)
             over_k = [g for g in caps if need[g] > caps[g]]
             over_m = [g for g in caps if need_rows[g] > row_caps[g]]
             if not over_k and not over_m:
