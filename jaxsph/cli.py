@@ -19,6 +19,7 @@ import signal
 import json
 import os
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -427,16 +428,57 @@ def _interrupt(signum, frame):
     raise KeyboardInterrupt(signal.Signals(signum).name)
 
 
+SHUTDOWN_GRACE_S = 30.0  # default of JAXSPH_SHUTDOWN_GRACE
+
+
+def _shutdown_grace() -> float:
+    """Seconds an interrupted run may take to close its output (``JAXSPH_SHUTDOWN_GRACE``)."""
+    text = os.environ.get("JAXSPH_SHUTDOWN_GRACE", "")
+    try:
+        grace = float(text) if text else SHUTDOWN_GRACE_S
+    except ValueError:
+        grace = -1.0
+    if not grace > 0.0:
+        raise UsageError(f"JAXSPH_SHUTDOWN_GRACE = {text!r}: must be a number of seconds > 0")
+    return grace
+
+
+def _hard_exit(signum, why: str):
+    print(f"jaxsph: interrupted; {why}", file=sys.stderr)
+    sys.stderr.flush()
+    os._exit(128 + signum)
+
+
 def console_main() -> int:
     """The ``jaxsph`` command: SIGTERM handled like SIGINT, :func:`use_cpu_cores`, the persistent
     compilation cache, then :func:`main`. (``main`` itself leaves the environment alone, so calling
     it from Python, e.g. in tests, changes no device count.) An interrupt exits with status
     128 + signal number (130 for Ctrl-C, 143 for SIGTERM) once the output file is closed, without
-    the interpreter's teardown (which can crash while XLA's threads still run)."""
+    the interpreter's teardown (which can crash while XLA's threads still run).
+
+    The exit is bounded: if closing takes longer than ``JAXSPH_SHUTDOWN_GRACE`` seconds (30 by
+    default), or a second interrupt comes, the process exits at once with the same status. That
+    loses nothing a SIGKILL would not: every chunk is committed to the file before the next one
+    starts and a chunk's write holds the signals (jaxsph.io). Why: the KeyboardInterrupt lands at
+    whatever Python instruction runs next, possibly inside a library holding a lock that the
+    shutdown then waits on; a SIGTERMed test run once hung there for 120 s (not reproduced in 28
+    tries, idle or loaded)."""
     got = {}
+    try:
+        grace = _shutdown_grace()
+    except UsageError as e:
+        print(f"jaxsph: error: {e}", file=sys.stderr)
+        return EXIT_USAGE
 
     def interrupt(signum, frame):
-        got.setdefault("signal", signum)
+        if "signal" in got:
+            _hard_exit(got["signal"], "a second interrupt: exiting without closing the output")
+        got["signal"] = signum
+        timer = threading.Timer(grace, _hard_exit, (signum, f"the output did not close within {grace:g} s "
+                                                            "(JAXSPH_SHUTDOWN_GRACE): exiting without it; "
+                                                            "every committed chunk is in the file"))
+        timer.daemon = True
+        timer.start()
         _interrupt(signum, frame)
 
     for sig in (signal.SIGINT, signal.SIGTERM):

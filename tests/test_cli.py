@@ -4,9 +4,12 @@ Commands run in-process through ``jaxsph.cli.main(argv)`` (compilation is shared
 of the session); one test checks ``python -m jaxsph.cli`` in a subprocess.
 """
 import json
+import os
+import signal
 import math
 import subprocess
 import sys
+import time
 
 import pytest
 
@@ -300,3 +303,48 @@ def test_bench_solid_case_and_bad_cases(capsys):
     assert cli.main(["bench", "--cases", "nope"]) == 2
     assert cli.main(["bench", "--cases", "colliding_rings", "--set", "bogus=1"]) == 2
     assert "valid" in capsys.readouterr().err
+
+
+# A run whose shutdown never finishes (a stand-in for an interrupt that lands inside a library
+# holding a lock the shutdown waits on): console_main must still exit, with 128 + the signal.
+_STUCK_SHUTDOWN = """
+import sys, time
+from jaxsph import cli
+def stuck(argv=None):
+    try:
+        print("ready", flush=True)
+        time.sleep(300)
+    except KeyboardInterrupt:
+        time.sleep(300)
+cli.main = stuck
+sys.exit(cli.console_main())
+"""
+
+
+@pytest.mark.parametrize("second", [None, signal.SIGINT], ids=["grace_runs_out", "second_interrupt"])
+def test_an_interrupt_whose_shutdown_hangs_still_exits(second):
+    grace = 1.0 if second is None else 120.0
+    env = dict(os.environ, JAXSPH_CPU_DEVICES="1", JAXSPH_SHUTDOWN_GRACE=str(grace))
+    proc = subprocess.Popen([sys.executable, "-c", _STUCK_SHUTDOWN], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "ready"
+    t0 = time.monotonic()
+    proc.send_signal(signal.SIGTERM)
+    if second is not None:
+        time.sleep(0.3)
+        proc.send_signal(second)
+    _, err = proc.communicate(timeout=60)
+    waited = time.monotonic() - t0
+    assert proc.returncode == 128 + signal.SIGTERM, err
+    assert "interrupted" in err and "Traceback" not in err, err
+    if second is None:
+        assert "did not close within 1 s" in err and grace <= waited < grace + 20.0, (waited, err)
+    else:
+        assert "second interrupt" in err and waited < 20.0, (waited, err)
+
+
+@pytest.mark.parametrize("text", ["0", "-3", "soon"])
+def test_bad_shutdown_grace_exits_2(text, monkeypatch, capsys):
+    monkeypatch.setenv("JAXSPH_SHUTDOWN_GRACE", text)
+    assert cli.console_main() == cli.EXIT_USAGE
+    assert f"JAXSPH_SHUTDOWN_GRACE = {text!r}" in capsys.readouterr().err
