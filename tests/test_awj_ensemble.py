@@ -149,6 +149,9 @@ GROW = dict(SMALL_JET, abrasive="none", reserve=-354, refill_rows=1)  # 2 parked
 GROW_NF, GROW_SPF = 2, 60
 
 
+# slow (39 s of CI): the single run's pool growth stays fast in tests/test_pool_growth.py, and so does
+# the ensemble's refused growth (test_an_ensemble_growth_refused_names_why)
+@pytest.mark.slow
 def test_an_ensemble_whose_pool_runs_dry_grows_every_member():
     """Two members (240 and 200 m/s, params batched): the fast one's pool runs dry, so both members'
     start states are grown to one pool of boundaries.grown_size (114 -> 171 slots) and the rollout is

@@ -72,6 +72,10 @@ def disk_vy(frames):
     return frames["dem_velocity"][:, 0, 1]
 
 
+# slow (35 s of CI): the drag constants' derivatives stay fast on the jet (tests/test_awj_calibrate.py,
+# cd_a and cd_b of eq. 28 against central differences) and reverse mode through a DEM rollout in
+# tests/test_calibrate.py
+@pytest.mark.slow
 def test_drag_coefficient_gradient_matches_central_difference():
     # d(loss)/d(log C_d) through a 500-step coupled rollout (float64, checkpointed) against a
     # central difference of the same loss: 1e-3 relative (issue #3; measured ~1e-8 over 1 000 steps;
