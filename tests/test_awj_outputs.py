@@ -274,3 +274,25 @@ def test_the_run_figure_is_fig7_at_the_times_the_frames_cover(scene):
     assert [ax.get_title() for ax in fig.axes if ax.get_title()] == ["t = 30 µs", "t = 60 µs"]
     early = synthetic_frames(cfg, state, times_us=(5.0, 10.0))
     assert [ax.get_title() for ax in A.figure(cfg, early, {}).axes if ax.get_title()] == ["t = 10 µs"]
+
+
+@pytest.mark.parametrize("speed", [0.05, 200.0])
+def test_water_hammer_pressure_meets_the_jump_conditions_and_the_acoustic_limit(speed):
+    """awj_impact.water_hammer_pressure (validate's first-impact reference): at a small jet speed it is the
+    acoustic impedance match ρ0 c0 V Z / (Z + ρ0 c0) (Z = ρ_c c_L of the copper; the shock's correction
+    is ~s1 V / c0 = 1e-4 at 0.05 m/s); at 200 m/s it lies above that (a shock into the water: U_s > c0)
+    and satisfies p = Z (V − u) with u the water's particle-velocity jump from its own Hugoniot."""
+    import math
+
+    cfg, params, _ = A.build(abrasive="none", dx=0.24e-3, jet_speed=speed, dtype="float64")
+    p = A.water_hammer_pressure(cfg, params)
+    rho0, c0 = float(params.fluid.eos.rho0), float(params.fluid.eos.c0)
+    sp = params.solid
+    rho_c = float(sp.eos.rho0)
+    z = math.sqrt(rho_c * (rho_c * float(sp.eos.c0) ** 2 + 4.0 / 3.0 * float(sp.shear_modulus)))
+    acoustic = rho0 * c0 * speed * z / (z + rho0 * c0)
+    if speed < 1.0:
+        assert p == pytest.approx(acoustic, rel=1e-3)
+    else:
+        assert 1.05 * acoustic < p < 1.5 * acoustic, (p, acoustic)
+        assert 0.0 < speed - p / z < speed  # the interface moves slower than the jet

@@ -349,6 +349,76 @@ def contact_range(cfg) -> float:
     return r + cfg.dx if cfg.extra("abrasive") == "dem" else r + 0.5 * cfg.dx
 
 
+# Field, Lesser & Dear (1985, Proc. R. Soc. Lond. A 401, 225-249, after Lesser 1981): while a liquid
+# mass's contact edge outruns the shock it drives, the pressure at the edge exceeds the central water
+# hammer ρ0 C U and approaches about 3 ρ0 C U when the shock detaches (2D wedges and drops alike).
+EDGE_PRESSURE_BOUND = 3.0
+
+
+def water_hammer_pressure(cfg, params) -> float:
+    """The one-dimensional water hammer of the jet on the copper [Pa], from the run's own constants.
+
+    The water (its EOS at e = 0, as the run evaluates it; ρ0; speed V = params.inlet.speed) meets the
+    copper at rest: a shock into the water with the jump conditions p = ρ0 U_s u, ρ0 U_s = ρ (U_s − u),
+    i.e. u² = p (1/ρ0 − 1/ρ), and an acoustic wave into the copper, p = Z (V − u) with Z = ρ_c c_L,
+    c_L² = (K + 4G/3)/ρ_c, K = ρ_c c0² of its EOS. Solved for ρ by bisection (p − Z (V − u) grows with ρ)."""
+    from ..eos import get_eos
+
+    fm = cfg.physics.fluid
+    eos, w = get_eos(fm.eos), params.fluid.eos
+    kw = dict(s3_power=fm.mg_s3_power) if fm.eos == "mie_gruneisen" else {}
+    rho0, v = float(w.rho0), float(params.inlet.speed)
+    sp = params.solid
+    rho_c = float(sp.eos.rho0)
+    z = math.sqrt(rho_c * (rho_c * float(sp.eos.c0) ** 2 + 4.0 / 3.0 * float(sp.shear_modulus)))
+
+    def pressure(rho):
+        return float(eos.pressure(jnp.asarray(rho, w.rho0.dtype), 0.0, w, **kw))
+
+    def excess(rho):
+        p = pressure(rho)
+        return p - z * (v - math.sqrt(max(p, 0.0) * (1.0 / rho0 - 1.0 / rho)))
+
+    lo, hi = rho0, 2.0 * rho0
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if excess(mid) < 0.0 else (lo, mid)
+    return pressure(0.5 * (lo + hi))
+
+
+def first_impact_pressure(size="ci", dtype="float32", t_end=3.0e-6, frames=300) -> dict:
+    """The jet's first impact on the copper without an abrasive: the water's largest pressure
+    (free slots, the run's EOS at e = 0 and P >= 0) in frames every t_end / frames (10 ns: a frame
+    is 2-5 steps, the water hammer's rise takes ~dx / c0 = 40-80 ns), its time and its place
+    (x from the jet's axis, in dx), against :func:`water_hammer_pressure`."""
+    from .. import driver
+    from ..stages.common import make_pressure
+
+    cfg, params, state = build(abrasive="none", dtype=dtype, **(CI if size == "ci" else {}))
+
+    def make(c):
+        f0, f1 = c.phases["fluid"]
+        pressure = make_pressure(c)
+
+        def save(params, state):
+            p = jnp.where(state.pool.role == FREE, pressure(params, state.density)[f0:f1], -1.0)
+            i = jnp.argmax(p)
+            return dict(max_water_pressure=p[i], max_water_pressure_x=state.position[f0 + i, 0])
+        return save
+
+    n_frames, spf = run_plan(cfg, params, t_end=t_end, n_frames=frames)
+    res = driver.run(cfg, params, state, n_frames=n_frames, steps_per_frame=spf, frames_per_chunk=frames,
+                     make_save=make, progress=False)
+    f = res.frames
+    k = int(np.argmax(f["max_water_pressure"]))
+    p_wh = water_hammer_pressure(cfg, params)
+    return dict(peak_pa=float(f["max_water_pressure"][k]), water_hammer_pa=p_wh,
+                ratio=float(f["max_water_pressure"][k]) / p_wh, at_us=float(f["time"][k]) * 1e6,
+                at_x_over_dx=float((f["max_water_pressure_x"][k] - cfg.extra("x_axis")) / cfg.dx),
+                frame_us=float(f["time"][1] - f["time"][0]) * 1e6, particles=cfg.n_sph, steps=n_frames * spf,
+                wall_s=res.wall_s + res.compile_s)
+
+
 def jet_force(frames, t0: float) -> float:
     """Time-averaged force of the water on the target along the jet [N/m] from frame time ``t0`` on,
     by a control-volume balance of the water's momentum: F_water = [ΔP_domain − ΔP_in + ΔP_out] / Δt
@@ -566,6 +636,14 @@ def validate(size="ci", dtype="float32"):
         metric("awj_impact[none]", "mass_balance_over_inflow", rel, 0.0, 0.0, passed=bool(rel <= 1e-5), rel_error=rel,
                **common, source="conservation of mass: inflow − outflow − Δ(in-domain) = 0 (float32 bound 1e-5)"),
     ]
+    hit = first_impact_pressure(size, dtype)
+    out.append(metric("awj_impact[none]", "first_impact_peak_water_pressure_over_water_hammer", hit["ratio"], 1.0,
+                      EDGE_PRESSURE_BOUND, passed=bool(np.isfinite(hit["ratio"]) and hit["ratio"] <= EDGE_PRESSURE_BOUND),
+                      particles=hit["particles"], steps=hit["steps"], wall_s=hit["wall_s"],
+                      source="bounded wall pressure through the jet's first impact: the 1D water hammer of the "
+                             "run's EOS on the copper's impedance (water_hammer_pressure), and at most ~3 times it "
+                             "at the contact's edge (Field, Lesser & Dear 1985)",
+                      **{k: v for k, v in hit.items() if k not in ("ratio", "particles", "steps", "wall_s")}))
     summary = {}
     for kind in ("dem", "rigid"):
         # frames every 0.1 µs: eq. 23 stops the disk within ~0.3 µs of its arrival, so coarser
