@@ -444,8 +444,8 @@ def _shutdown_grace() -> float:
 
 
 def _hard_exit(signum, why: str):
-    print(f"jaxsph: interrupted; {why}", file=sys.stderr)
-    sys.stderr.flush()
+    # os.write, not print: the main thread may be stuck holding sys.stderr's lock
+    os.write(2, f"jaxsph: interrupted; {why}\n".encode())
     os._exit(128 + signum)
 
 

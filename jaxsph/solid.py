@@ -27,6 +27,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 
 class JohnsonCookParams(NamedTuple):
@@ -80,6 +81,13 @@ def plane_strain_wave_speeds(E, nu, rho) -> WaveSpeeds:
         shear=jnp.sqrt(G / rho),
         bar=jnp.sqrt(E / ((1.0 - nu ** 2) * rho)),
     )
+
+
+def longitudinal_speed(sp) -> float:
+    """c_L = sqrt((K + 4G/3)/ρ0) = sqrt(c0² + 4G/(3ρ0)) [m/s] of SolidParams ``sp`` (K = ρ0 c0², c0 its
+    EOS's bulk sound speed, G its shear modulus); host-side, in float64."""
+    rho0, c0, g = float(sp.eos.rho0), float(sp.eos.c0), float(sp.shear_modulus)
+    return float(np.sqrt(c0 * c0 + 4.0 * g / (3.0 * rho0)))
 
 
 # ---- eq. 11: Jaumann stress rate -----------------------------------------------------------

@@ -80,9 +80,7 @@ def stability_bounds(cfg, params, v_max: float = 0.0, state=None) -> dict:
         if cfg.physics.solid.plasticity is not None and sp.johnson_cook is None:
             raise ValueError("params.solid.johnson_cook: None, but the scene declares Johnson–Cook plasticity")
         solid.check_params(sp)
-        rho0, c0, g_mod = float(sp.eos.rho0), float(sp.eos.c0), float(sp.shear_modulus)
-        # longitudinal (P-wave) speed: c_L² = (K + 4G/3)/ρ0, with K = ρ0 c0² (bulk sound speed c0)
-        c_l = math.sqrt(c0 * c0 + 4.0 * g_mod / (3.0 * rho0))
+        c_l = solid.longitudinal_speed(sp)  # the P wave's
         v = v_max
         if state is not None:
             a, b = cfg.solid_range

@@ -38,7 +38,6 @@ def main(argv=None) -> int:
     cli.use_cpu_cores()
     import numpy as np
 
-    from jaxsph import driver
     from jaxsph.scenes import awj_impact as A
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -53,11 +52,9 @@ def main(argv=None) -> int:
     for dx in (float(v) for v in args.dx.split(",")):
         for name in names:
             t0 = time.perf_counter()
-            cfg, params, state = A.build(abrasive="none", dx=dx, **VARIANTS[name])
-            n_frames, spf = A.run_plan(cfg, params, t_end=args.t_end, n_frames=40)
-            res = driver.run(cfg, params, state, n_frames=n_frames, steps_per_frame=spf, frames_per_chunk=10,
-                             make_save=lambda c: A.make_save(c, fields=False), progress=False)
+            _, params, _, res = A.run_case("none", "full", frames=40, t_end=args.t_end, dx=dx, **VARIANTS[name])
             c, f = res.cfg, res.frames
+            n_frames, spf = A.run_plan(c, params, t_end=args.t_end, n_frames=40)
             s0, s1 = c.solid_range
             eps = np.asarray(res.state.solid.plastic_strain)
             pos = np.asarray(res.state.position)[s0:s1]

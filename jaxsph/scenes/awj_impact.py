@@ -363,14 +363,13 @@ def water_hammer_pressure(cfg, params) -> float:
     i.e. u² = p (1/ρ0 − 1/ρ), and an acoustic wave into the copper, p = Z (V − u) with Z = ρ_c c_L,
     c_L² = (K + 4G/3)/ρ_c, K = ρ_c c0² of its EOS. Solved for ρ by bisection (p − Z (V − u) grows with ρ)."""
     from ..eos import get_eos
+    from ..solid import longitudinal_speed
 
     fm = cfg.physics.fluid
     eos, w = get_eos(fm.eos), params.fluid.eos
     kw = dict(s3_power=fm.mg_s3_power) if fm.eos == "mie_gruneisen" else {}
     rho0, v = float(w.rho0), float(params.inlet.speed)
-    sp = params.solid
-    rho_c = float(sp.eos.rho0)
-    z = math.sqrt(rho_c * (rho_c * float(sp.eos.c0) ** 2 + 4.0 / 3.0 * float(sp.shear_modulus)))
+    z = float(params.solid.eos.rho0) * longitudinal_speed(params.solid)
 
     def pressure(rho):
         return float(eos.pressure(jnp.asarray(rho, w.rho0.dtype), 0.0, w, **kw))
@@ -391,10 +390,7 @@ def first_impact_pressure(size="ci", dtype="float32", t_end=3.0e-6, frames=300) 
     (free slots, the run's EOS at e = 0 and P >= 0) in frames every t_end / frames (10 ns: a frame
     is 2-5 steps, the water hammer's rise takes ~dx / c0 = 40-80 ns), its time and its place
     (x from the jet's axis, in dx), against :func:`water_hammer_pressure`."""
-    from .. import driver
     from ..stages.common import make_pressure
-
-    cfg, params, state = build(abrasive="none", dtype=dtype, **(CI if size == "ci" else {}))
 
     def make(c):
         f0, f1 = c.phases["fluid"]
@@ -406,16 +402,14 @@ def first_impact_pressure(size="ci", dtype="float32", t_end=3.0e-6, frames=300) 
             return dict(max_water_pressure=p[i], max_water_pressure_x=state.position[f0 + i, 0])
         return save
 
-    n_frames, spf = run_plan(cfg, params, t_end=t_end, n_frames=frames)
-    res = driver.run(cfg, params, state, n_frames=n_frames, steps_per_frame=spf, frames_per_chunk=frames,
-                     make_save=make, progress=False)
+    cfg, params, _, res = run_case("none", size, dtype, frames=frames, t_end=t_end, make_save=make)
     f = res.frames
     k = int(np.argmax(f["max_water_pressure"]))
     p_wh = water_hammer_pressure(cfg, params)
     return dict(peak_pa=float(f["max_water_pressure"][k]), water_hammer_pa=p_wh,
                 ratio=float(f["max_water_pressure"][k]) / p_wh, at_us=float(f["time"][k]) * 1e6,
                 at_x_over_dx=float((f["max_water_pressure_x"][k] - cfg.extra("x_axis")) / cfg.dx),
-                frame_us=float(f["time"][1] - f["time"][0]) * 1e6, particles=cfg.n_sph, steps=n_frames * spf,
+                frame_us=float(f["time"][1] - f["time"][0]) * 1e6, particles=cfg.n_sph, steps=res.timed_steps,
                 wall_s=res.wall_s + res.compile_s)
 
 
@@ -577,15 +571,16 @@ def crater_depth(cfg, state0, state) -> float:
 CI = dict(dx=0.12e-3)  # the CI size of `jaxsph validate awj_impact`: twice the paper's spacing
 
 
-def run_case(abrasive, size="ci", dtype="float32", frames=240, t_end=None, **kw):
-    """(cfg, params, state0, RunResult) of one validation run (scalar frames only)."""
+def run_case(abrasive, size="ci", dtype="float32", frames=240, t_end=None, make_save=None, **kw):
+    """(cfg, params, state0, RunResult) of one validation run; ``make_save`` (config -> save_fn;
+    default: the scalar frames of :func:`make_save`), ``kw``: build overrides."""
     from .. import driver
 
     o = dict(CI if size == "ci" else {}, **kw)
     cfg, params, state = build(abrasive=abrasive, dtype=dtype, **o)
     n_frames, spf = run_plan(cfg, params, t_end=t_end, n_frames=frames)
     res = driver.run(cfg, params, state, n_frames=n_frames, steps_per_frame=spf, frames_per_chunk=frames // 4,
-                     make_save=_scalar_save, progress=False)
+                     make_save=make_save or _scalar_save, progress=False)
     return cfg, params, state, res
 
 
