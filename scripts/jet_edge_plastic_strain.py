@@ -68,7 +68,7 @@ def main(argv=None) -> int:
                 case="awj_impact[none]", variant=name, dx_mm=dx * 1e3, particles=c.n_sph, steps=n_frames * spf,
                 wall_s=round(time.perf_counter() - t0, 1), t_end_us=float(t_us[-1]), max_plastic_strain=float(eps[i]),
                 at_x_over_dx=float(x[i]), at_depth_over_dx=float(depth[i]),
-                jet_half_width_over_dx=0.5 * float(A.DEFAULTS["jet_width"]) / dx,
+                jet_half_width_over_dx=0.5 * c.physics.inlet.width / c.dx,
                 first_plastic_us=float(t_us[np.argmax(series > 0)]) if series[-1] > 0 else None,
                 half_of_final_us=float(t_us[np.argmax(series >= 0.5 * series[-1])]) if series[-1] > 0 else None,
                 top_row_max_by_abs_x_over_dx={f"{lo}-{hi}": float(eps[top & (abs(x) >= lo) & (abs(x) < hi)].max(initial=0))
